@@ -1,0 +1,352 @@
+"""Collects expert datasets: noisy expert episodes for training tasks, clean demos for every task.
+
+Command line (``python -m torchrl_hdt.data.collect --help``)::
+
+    python -m torchrl_hdt.data.collect --suite pointmaze --episodes 100 --demos 1 --noise 0.1 \\
+        --out data/pointmaze --workers 2 --report
+
+For every training task, ``--episodes`` episodes of the suite's scripted expert with Gaussian action
+noise (``action = clip(expert + N(0, noise^2), -1, 1)``, the executed action is recorded); for every
+task (train and test), ``--demos`` noise-free demonstrations. The layout is described in
+:mod:`torchrl_hdt.data.dataset`.
+
+* Episodes are ``env.rollout(T, policy, break_when_any_done=False)`` of one env per task, reseeded
+  before every episode with a seed derived from ``(seed, task_id, part, episode index)``: a task's
+  data does not depend on which worker collects it, in which order, or on earlier interruptions.
+  (A ``SerialEnv`` of 10 envs was measured only ~20% faster on PointMaze and would tie the episodes'
+  seeds to the batch layout, so there is no env batching; parallelism is over tasks.)
+* ``--workers W`` runs tasks in ``W`` spawned processes (``concurrent.futures``, so a crashed worker
+  is an error, not a hang); each worker writes whole task parts atomically.
+* Resumable: re-running the same command skips the complete task parts and collects the rest;
+  re-running with other settings on an existing directory is an error unless ``--overwrite``.
+  Run one collection per directory at a time.
+* ``--report`` writes ``report.md`` / ``report.json`` beside the data: per-task success rate (the
+  suite's paper criterion, :meth:`Suite.episode_success`) and mean return of the demos and of the
+  noisy episodes.
+
+Multi-machine collection is out of scope here; TorchRL's ``RayCollector`` / ``DistributedCollector``
+are the engines to reach for then.
+
+Examples:
+    >>> import tempfile
+    >>> out = tempfile.mkdtemp()
+    >>> summary = collect("pointmaze", out, episodes=2, demos=1, noise=0.1, tasks=["s3_3-g1_1"],
+    ...                   suite_kwargs={"max_episode_steps": 20}, progress=False)
+    >>> summary["steps"]
+    60
+    >>> ExpertDataset(out).episodes("s3_3-g1_1").shape
+    torch.Size([2, 20])
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import multiprocessing as mp
+import queue
+import shutil
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tqdm.auto import tqdm
+
+from torchrl_hdt.data.dataset import (FORMAT_VERSION, PARTS, ExpertDataset, compute_stats,
+                                      episode_layout, write_json, write_task)
+from torchrl_hdt.envs.suite import Suite, Task, get_suite
+
+__all__ = ["collect", "episode_seeds", "NoisyPolicy", "main"]
+
+_OWN_ENTRIES = ("meta.json", "stats.json", "report.md", "report.json", *PARTS)
+
+
+def episode_seeds(seed: int, task_id: int, part: str, index: int) -> tuple[int, int]:
+    """The ``(env seed, action-noise seed)`` of one episode, a pure function of its coordinates.
+
+    Examples:
+        >>> episode_seeds(0, 3, "episodes", 7) == episode_seeds(0, 3, "episodes", 7)
+        True
+        >>> episode_seeds(0, 3, "episodes", 7) != episode_seeds(0, 3, "demos", 7)
+        True
+    """
+    state = np.random.SeedSequence([seed, task_id, PARTS.index(part), index]).generate_state(2)
+    return int(state[0] >> 1), int(state[1] >> 1)
+
+
+class NoisyPolicy:
+    """Wraps an expert: ``action = clip(expert(td)["action"] + noise * N(0, 1), -1, 1)``.
+
+    Written by hand rather than TorchRL's ``AdditiveGaussianModule`` because the noise must come from
+    a per-episode seeded generator (reproducible, worker-independent) and needs no annealing.
+
+    Args:
+        expert: callable writing ``"action"`` into the tensordict it is given.
+        noise: standard deviation of the Gaussian action noise (0: the expert itself).
+        seed: seed of the noise generator.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> policy = NoisyPolicy(lambda td: td.set("action", torch.zeros(2)), noise=10.0, seed=0)
+        >>> policy(TensorDict())["action"].abs().tolist()
+        [1.0, 1.0]
+    """
+
+    def __init__(self, expert: Callable, noise: float, seed: int):
+        self.expert, self.noise = expert, noise
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        td = self.expert(td)
+        if self.noise > 0:
+            action = td.get("action")
+            eps = torch.randn(action.shape, generator=self.generator, dtype=action.dtype)
+            td.set("action", (action + self.noise * eps).clamp(-1.0, 1.0))
+        return td
+
+
+# ----------------------------------------------------------------------------------- the workers
+
+_progress: Any = None  # the worker's progress queue (set by _init_worker), or a callable in-process
+
+
+def _init_worker(progress_queue) -> None:
+    global _progress
+    torch.set_num_threads(1)
+    _progress = progress_queue.put
+
+
+_ROLLOUT_KEYS = ("observation", "action", ("next", "reward"), ("next", "success"), ("next", "done"))
+
+
+def _collect_part(suite: Suite, task: Task, part: str, n: int, noise: float, seed: int,
+                  length: int) -> TensorDictBase:
+    env = suite.make_env(task)  # a fresh env per part: the part depends on its seeds only
+    rollouts = []
+    for index in range(n):
+        env_seed, noise_seed = episode_seeds(seed, task.task_id, part, index)
+        env.set_seed(env_seed)
+        policy = NoisyPolicy(suite.make_expert(task), noise if part == "episodes" else 0.0, noise_seed)
+        rollouts.append(env.rollout(length, policy, break_when_any_done=False).select(*_ROLLOUT_KEYS))
+        _progress(1)
+    env.close()
+    return episode_layout(torch.stack(rollouts))
+
+
+def _collect_task(job: dict) -> int:
+    """Collects and writes the missing parts of one task; returns the number of env steps."""
+    steps = 0
+    for part, n in job["parts"].items():
+        td = _collect_part(job["suite"], job["task"], part, n, job["noise"], job["seed"], job["length"])
+        write_task(job["root"], part, job["task"].name, td)
+        steps += td.numel()
+    return steps
+
+
+def _run_jobs(jobs: list[dict], workers: int, bar: tqdm) -> int:
+    global _progress
+    if workers <= 1:
+        _progress = bar.update
+        return sum(_collect_task(job) for job in jobs)
+    progress_queue = mp.get_context("spawn").Queue()
+    steps = 0
+    with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                initargs=(progress_queue,)) as pool:
+        pending = {pool.submit(_collect_task, job) for job in jobs}
+        try:
+            while pending:
+                try:
+                    bar.update(progress_queue.get(timeout=0.2))
+                except queue.Empty:
+                    pass
+                done = {f for f in pending if f.done()}
+                pending -= done
+                steps += sum(f.result() for f in done)  # re-raises a worker's error
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)  # running tasks still finish and land
+            raise
+    while not progress_queue.empty():
+        bar.update(progress_queue.get())
+    return steps
+
+
+# --------------------------------------------------------------------------------- the collection
+
+def _settings(suite: Suite, suite_kwargs: dict, tasks: list[Task], task_names, episodes: int,
+              demos: int, noise: float, seed: int) -> dict:
+    meta = {"format_version": FORMAT_VERSION, "suite": suite.name, "suite_kwargs": suite_kwargs,
+            "episodes": episodes, "demos": demos, "noise": noise, "seed": seed,
+            "obs_dim": suite.obs_dim, "act_dim": suite.act_dim,
+            "episode_length": suite.max_episode_steps, "task_names": task_names,
+            "tasks": [{"task_id": t.task_id, "name": t.name, "split": t.split} for t in tasks]}
+    return json.loads(json.dumps(meta))  # as it reads back from meta.json
+
+
+def _prepare(root: Path, meta: dict, overwrite: bool) -> None:
+    """Checks ``root`` against ``meta`` (or wipes it), writes ``meta.json``, drops stale temporaries."""
+    meta_path = root / "meta.json"
+    if overwrite:
+        for name in _OWN_ENTRIES:
+            path = root / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
+    if meta_path.is_file():
+        old = json.loads(meta_path.read_text())
+        if old != meta:
+            diff = {k: (old.get(k), meta.get(k)) if k != "tasks" else "differ"
+                    for k in sorted(set(old) | set(meta)) if old.get(k) != meta.get(k)}
+            raise ValueError(f"{root} holds a dataset collected with other settings "
+                             f"(setting: (existing, requested)): {diff}; use another --out, the same "
+                             "settings to resume, or --overwrite to discard it")
+    elif root.exists() and any(root.iterdir()):
+        raise ValueError(f"{root} exists, is not empty and is not a dataset (no meta.json); choose "
+                         "another --out")
+    root.mkdir(parents=True, exist_ok=True)
+    for part in PARTS:
+        for stale in (root / part).glob(".*.tmp-*"):
+            shutil.rmtree(stale)
+    write_json(meta_path, meta)
+
+
+def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, noise: float = 0.1,
+            workers: int = 1, *, tasks: Sequence[str | int] | None = None, seed: int = 0,
+            suite_kwargs: dict | None = None, overwrite: bool = False, report: bool = False,
+            progress: bool = True) -> dict:
+    """Collects (or finishes) an expert dataset; what the command line runs.
+
+    Args:
+        suite: registry name (built with ``get_suite(suite, **suite_kwargs)``) or a :class:`Suite`
+            (picklable for ``workers > 1``); ``meta.json`` records ``suite.name`` and ``suite_kwargs``.
+        out: the dataset directory.
+        episodes: noisy expert episodes per training task (``>= 1``).
+        demos: noise-free demonstrations per task, train and test (``>= 1``).
+        noise: std of the Gaussian noise added to the expert's actions (then clipped to [-1, 1]).
+        workers: processes collecting tasks in parallel (1: in this process).
+        tasks: task names or ids to collect (default: all of the suite's tasks).
+        seed: base seed; every episode's seeds derive from ``(seed, task_id, part, index)``.
+        suite_kwargs: suite constructor kwargs (e.g. ``{"max_episode_steps": 200}``).
+        overwrite: discard an existing dataset in ``out`` instead of resuming it.
+        report: also write ``report.md`` and ``report.json`` (see :func:`write_report`).
+        progress: show a tqdm progress bar over episodes.
+
+    Returns:
+        ``{"steps": env steps collected now, "seconds": ..., "steps_per_s": ..., "tasks": names of
+        the tasks collected now}``.
+
+    Raises:
+        ValueError: unknown suite or task, bad counts, or ``out`` holding other settings.
+    """
+    if episodes < 1 or demos < 1:
+        raise ValueError(f"episodes and demos must be >= 1, got {episodes} and {demos}")
+    suite_kwargs = dict(suite_kwargs or {})
+    if isinstance(suite, str):
+        suite = get_suite(suite, **suite_kwargs)
+    chosen = sorted({suite.task(t) for t in tasks} if tasks else suite.tasks, key=lambda t: t.task_id)
+    task_names = [t.name for t in chosen] if tasks else None
+    root = Path(out)
+    meta = _settings(suite, suite_kwargs, chosen, task_names, episodes, demos, noise, seed)
+    _prepare(root, meta, overwrite)
+    dataset = ExpertDataset(root)
+
+    jobs = []
+    for task in chosen:
+        wanted = {"episodes": episodes, "demos": demos} if task.split == "train" else {"demos": demos}
+        parts = {p: n for p, n in wanted.items() if not (root / p / task.name).is_dir()}
+        if parts:
+            jobs.append({"suite": suite, "task": task, "parts": parts, "noise": noise, "seed": seed,
+                         "length": suite.max_episode_steps, "root": str(root)})
+    total = sum(sum(job["parts"].values()) for job in jobs)
+    start = time.perf_counter()
+    with tqdm(total=total, unit="episode", desc=f"collect {suite.name}", disable=not progress) as bar:
+        steps = _run_jobs(jobs, workers, bar)
+    seconds = time.perf_counter() - start
+    if jobs or not (root / "stats.json").is_file():
+        write_json(root / "stats.json", compute_stats(dataset))
+    if report:
+        write_report(dataset, suite)
+    return {"steps": steps, "seconds": seconds, "steps_per_s": steps / max(seconds, 1e-9),
+            "tasks": [job["task"].name for job in jobs]}
+
+
+def write_report(dataset: ExpertDataset, suite: Suite) -> dict:
+    """Writes ``report.json`` and ``report.md`` into the dataset directory and returns the report.
+
+    Per task: the success rate under the suite's paper criterion and the mean return, of the
+    noise-free demos and (training tasks) of the noisy episodes.
+    """
+    rows = []
+    for task in dataset.tasks():
+        row = {"task_id": task.task_id, "task": task.name, "split": task.split}
+        for part in ("demos", "episodes") if task.split == "train" else ("demos",):
+            td = getattr(dataset, part)(task)
+            success = suite.episode_success(td["next", "reward"], td["next", "success"])
+            row[f"{part}_success"] = success.float().mean().item()
+            row[f"{part}_return"] = td["return_to_go"][:, 0, 0].mean().item()
+        rows.append(row)
+    summary = {}
+    for split in ("train", "test"):
+        for key in ("demos_success", "demos_return", "episodes_success", "episodes_return"):
+            values = [r[key] for r in rows if r["split"] == split and key in r]
+            if values:
+                summary[f"{split}/{key}"] = sum(values) / len(values)
+    out = {"settings": {k: v for k, v in dataset.meta.items() if k != "tasks"}, "summary": summary,
+           "tasks": rows}
+    write_json(dataset.root / "report.json", out)
+
+    def fmt(row, key):
+        return f"{row[key]:.3g}" if key in row else "-"
+
+    m = dataset.meta
+    lines = [f"# Expert dataset report: {m['suite']}", "",
+             f"{m['episodes']} noisy episodes (noise std {m['noise']}) per training task, "
+             f"{m['demos']} demo(s) per task, episode length {m['episode_length']}, seed {m['seed']}, "
+             f"suite kwargs {m['suite_kwargs']}. Success: the suite's paper criterion.", "",
+             "| summary | value |", "| --- | --- |",
+             *(f"| {k} | {v:.3g} |" for k, v in summary.items()), "",
+             "| task_id | task | split | demo success | demo return | episode success | episode return |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {r['task_id']} | {r['task']} | {r['split']} | {fmt(r, 'demos_success')} | "
+              f"{fmt(r, 'demos_return')} | {fmt(r, 'episodes_success')} | {fmt(r, 'episodes_return')} |"
+              for r in rows]
+    tmp = dataset.root / ".report.md.tmp"
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(dataset.root / "report.md")
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    """The command line; returns :func:`collect`'s summary."""
+    parser = argparse.ArgumentParser(prog="python -m torchrl_hdt.data.collect", description=__doc__.split("\n")[0])
+    parser.add_argument("--suite", required=True, help="registered suite, e.g. metaworld-ml45 or pointmaze")
+    parser.add_argument("--episodes", type=int, required=True, help="noisy expert episodes per training task")
+    parser.add_argument("--demos", type=int, default=1, help="noise-free demonstrations per task (train and test)")
+    parser.add_argument("--noise", type=float, default=0.1, help="std of the Gaussian action noise")
+    parser.add_argument("--out", required=True, help="dataset directory")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (tasks in parallel)")
+    parser.add_argument("--tasks", default=None, help="comma-separated task names (default: all)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed of every episode's seeds")
+    parser.add_argument("--max-episode-steps", type=int, default=None,
+                        help="episode length (passed to the suite as max_episode_steps)")
+    parser.add_argument("--suite-kwargs", type=json.loads, default={},
+                        help='suite constructor kwargs as JSON, e.g. \'{"goal_observable": false}\'')
+    parser.add_argument("--overwrite", action="store_true", help="discard an existing dataset in --out")
+    parser.add_argument("--report", action="store_true", help="write report.md and report.json")
+    args = parser.parse_args(argv)
+    suite_kwargs = dict(args.suite_kwargs)
+    if args.max_episode_steps is not None:
+        suite_kwargs["max_episode_steps"] = args.max_episode_steps
+    summary = collect(args.suite, args.out, args.episodes, args.demos, args.noise, args.workers,
+                      tasks=args.tasks.split(",") if args.tasks else None, seed=args.seed,
+                      suite_kwargs=suite_kwargs, overwrite=args.overwrite, report=args.report)
+    print(f"collected {summary['steps']} steps of {len(summary['tasks'])} task(s) in "
+          f"{summary['seconds']:.1f} s ({summary['steps_per_s']:.0f} steps/s); "
+          f"dataset: {ExpertDataset(args.out)}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

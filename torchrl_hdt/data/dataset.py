@@ -1,0 +1,333 @@
+"""The on-disk expert dataset: one memory-mapped TensorDict per task, plus metadata and statistics.
+
+Layout of a dataset directory ``DIR`` (this is the contract the trainers read):
+
+* ``meta.json``: ``format_version``, ``suite`` (registry name), ``suite_kwargs`` (constructor
+  kwargs), ``episodes`` (noisy expert episodes per training task), ``demos`` (noise-free
+  demonstrations per task), ``noise`` (Gaussian action-noise std), ``seed``, ``obs_dim``,
+  ``act_dim``, ``episode_length`` (``T``), ``task_names`` (the ``--tasks`` selection, ``null``
+  for all) and ``tasks`` (``[{"task_id", "name", "split"}, ...]``, ``task_id`` being the index
+  into the suite's task table).
+* ``episodes/<task_name>/``: a ``TensorDict.memmap`` of batch size ``[E, T]`` for every training
+  task, with the keys of :data:`EPISODE_KEYS`:
+
+  - ``"observation"`` float32 ``[E, T, obs_dim]``: what the agent sees (never the expert's view);
+  - ``"action"`` float32 ``[E, T, act_dim]``: the action executed (noise included, in [-1, 1]);
+  - ``("next", "reward")`` float32 ``[E, T, 1]``;
+  - ``("next", "success")`` and ``("next", "done")`` bool ``[E, T, 1]``;
+  - ``"return_to_go"`` float32 ``[E, T, 1]``: ``rtg_t = sum_{i >= t} r_i`` (undiscounted);
+  - ``"timestep"`` int64 ``[E, T]``: ``0 .. T-1``.
+
+  Episodes only end by truncation, so every episode of a suite has the same length ``T``.
+* ``demos/<task_name>/``: the same layout, ``[D, T]``, noise-free, for every task (train and test).
+* ``stats.json``: state normalisation from the *training* tasks' episodes only (never a test task,
+  nor any demo): ``obs_loc`` (per-dimension mean), ``obs_scale`` (per-dimension std clamped from
+  below at :data:`OBS_SCALE_MIN`, so that a dimension constant in training, e.g. Meta-World's hidden
+  goal, cannot blow up when it moves at test time), ``return_scale`` (the largest absolute training
+  episode return, 1.0 if all are zero: training returns-to-go divided by it lie in [-1, 1]) and
+  ``tasks`` (the tasks they come from).
+
+Every task part (``episodes/<name>`` or ``demos/<name>``) is written into a hidden temporary sibling
+and renamed into place only once complete (:func:`write_task`), and the JSON files are replaced
+atomically (:func:`write_json`), so a directory that exists is a complete part: an interrupted
+collection never leaves a half-written task that looks complete. The memmap files are made
+read-only; loaded memmaps still write through to disk when the process may write the file (as
+root), so treat what :meth:`ExpertDataset.episodes` returns as read-only, or ``clone()`` it.
+
+Examples:
+    >>> import tempfile, torch
+    >>> from tensordict import TensorDict
+    >>> root = tempfile.mkdtemp()
+    >>> T = 4
+    >>> write_json(f"{root}/meta.json", {
+    ...     "format_version": 1, "suite": "toy", "suite_kwargs": {}, "episodes": 2, "demos": 1,
+    ...     "noise": 0.1, "seed": 0, "obs_dim": 3, "act_dim": 1, "episode_length": T,
+    ...     "task_names": None, "tasks": [{"task_id": 0, "name": "a", "split": "train"},
+    ...               {"task_id": 1, "name": "b", "split": "test"}]})
+    >>> def rollout(n):  # what ``env.rollout`` returns, stacked over ``n`` episodes
+    ...     done = torch.zeros(n, T, 1, dtype=torch.bool)
+    ...     done[:, -1] = True
+    ...     return TensorDict({"observation": torch.randn(n, T, 3), "action": torch.rand(n, T, 1),
+    ...                        "next": {"reward": torch.ones(n, T, 1), "done": done,
+    ...                                 "success": done.clone()}}, [n, T])
+    >>> write_task(root, "episodes", "a", episode_layout(rollout(2)))
+    >>> write_task(root, "demos", "a", episode_layout(rollout(1)))
+    >>> write_task(root, "demos", "b", episode_layout(rollout(1)))
+    >>> write_json(f"{root}/stats.json", compute_stats(ExpertDataset(root)))
+    >>> data = ExpertDataset(root)
+    >>> data.is_complete()
+    True
+    >>> data.episodes("a")["return_to_go"][0, :, 0].tolist()
+    [4.0, 3.0, 2.0, 1.0]
+    >>> data.stats["return_scale"]
+    4.0
+"""
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import uuid
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from torchrl_hdt.envs.suite import Task
+
+__all__ = ["EPISODE_KEYS", "OBS_SCALE_MIN", "PARTS", "ExpertDataset", "episode_layout", "return_to_go",
+           "write_task", "write_json", "compute_stats", "collect_command"]
+
+#: the keys of every ``episodes/<task>`` and ``demos/<task>`` TensorDict
+EPISODE_KEYS = ("observation", "action", ("next", "reward"), ("next", "success"), ("next", "done"),
+                "return_to_go", "timestep")
+#: lower bound of ``stats.json``'s ``obs_scale``
+OBS_SCALE_MIN = 1e-2
+#: the two per-task parts of a dataset
+PARTS = ("episodes", "demos")
+FORMAT_VERSION = 1
+
+
+def return_to_go(reward: torch.Tensor) -> torch.Tensor:
+    """Undiscounted returns-to-go along the time dim ``-2``: ``rtg_t = sum_{i >= t} r_i``.
+
+    Summed in float64 (exact for long episodes of dense rewards), returned in ``reward``'s dtype.
+
+    Args:
+        reward: ``[..., T, 1]`` rewards of whole episodes.
+
+    Examples:
+        >>> return_to_go(torch.tensor([[1.0], [2.0], [3.0]]))[:, 0]
+        tensor([6., 5., 3.])
+    """
+    rtg = reward.double().flip(-2).cumsum(-2).flip(-2)
+    return rtg.to(reward.dtype)
+
+
+def episode_layout(rollouts: TensorDictBase) -> TensorDict:
+    """Turns stacked ``env.rollout`` outputs ``[E, T]`` into the dataset layout (:data:`EPISODE_KEYS`).
+
+    Keeps only the agent's ``"observation"`` (never ``"expert_observation"``), adds
+    ``"return_to_go"`` and ``"timestep"``.
+
+    Raises:
+        ValueError: if an episode is done before its last step or not done at it (episodes must end
+            by truncation only, so all have length ``T``).
+
+    Examples:
+        >>> E, T = 2, 3
+        >>> done = torch.tensor([False, False, True]).expand(E, T).unsqueeze(-1)
+        >>> td = TensorDict({"observation": torch.zeros(E, T, 4), "action": torch.zeros(E, T, 2),
+        ...                  "next": {"reward": torch.ones(E, T, 1), "done": done,
+        ...                           "success": torch.zeros(E, T, 1, dtype=torch.bool)}}, [E, T])
+        >>> episode_layout(td)["timestep"]
+        tensor([[0, 1, 2],
+                [0, 1, 2]])
+    """
+    if rollouts.batch_dims != 2:
+        raise ValueError(f"expected a [E, T] batch of episodes, got batch size {rollouts.batch_size}")
+    n_episodes, length = rollouts.batch_size
+    done = rollouts.get(("next", "done")).reshape(n_episodes, length).bool()
+    if done[:, :-1].any() or not done[:, -1].all():
+        raise ValueError("every episode must be done at its last step and only there (episodes end "
+                         f"by truncation only); done steps: {done.nonzero().tolist()[:10]}")
+    reward = rollouts.get(("next", "reward")).float().reshape(n_episodes, length, 1)
+    return TensorDict({
+        "observation": rollouts.get("observation").float(),
+        "action": rollouts.get("action").float(),
+        "next": {"reward": reward,
+                 "success": rollouts.get(("next", "success")).bool().reshape(n_episodes, length, 1),
+                 "done": done.unsqueeze(-1)},
+        "return_to_go": return_to_go(reward),
+        "timestep": torch.arange(length).expand(n_episodes, length).clone(),
+    }, batch_size=[n_episodes, length])
+
+
+def write_task(root: str | Path, part: str, task_name: str, td: TensorDictBase) -> None:
+    """Writes one task part (``"episodes"`` or ``"demos"``) atomically.
+
+    The memmap is written into a hidden temporary sibling directory and renamed to
+    ``root/part/task_name`` only when complete.
+
+    Raises:
+        FileExistsError: if the part exists already (parts are written once).
+        ValueError: for a wrong ``part`` or a TensorDict that is not in the layout.
+    """
+    if part not in PARTS:
+        raise ValueError(f"part must be one of {PARTS}, got {part!r}")
+    missing = [k for k in EPISODE_KEYS if k not in td.keys(include_nested=True)]
+    if td.batch_dims != 2 or missing:
+        raise ValueError(f"not in the episode layout: batch size {td.batch_size}, missing {missing}")
+    final = Path(root) / part / task_name
+    if final.exists():
+        raise FileExistsError(f"{final} exists already")
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".{task_name}.tmp-{uuid.uuid4().hex}"
+    td.select(*EPISODE_KEYS).memmap(prefix=tmp)
+    for f in tmp.rglob("*.memmap"):
+        f.chmod(0o444)
+    os.replace(tmp, final)
+
+
+def write_json(path: str | Path, obj: dict) -> None:
+    """Writes ``obj`` as JSON atomically (temporary file + ``os.replace``)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex}")
+    tmp.write_text(json.dumps(obj, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def collect_command(meta: dict, out: str | Path) -> str:
+    """The ``torchrl_hdt.data.collect`` command line that (re)creates the dataset ``meta`` describes.
+
+    Examples:
+        >>> collect_command({"suite": "pointmaze", "suite_kwargs": {}, "episodes": 100, "demos": 1,
+        ...                  "noise": 0.1, "seed": 0, "task_names": None}, "data/pm")
+        'python -m torchrl_hdt.data.collect --suite pointmaze --episodes 100 --demos 1 --noise 0.1 --seed 0 --out data/pm'
+    """
+    cmd = ["python", "-m", "torchrl_hdt.data.collect", "--suite", meta["suite"],
+           "--episodes", str(meta["episodes"]), "--demos", str(meta["demos"]),
+           "--noise", str(meta["noise"]), "--seed", str(meta["seed"]), "--out", str(out)]
+    if meta.get("suite_kwargs"):
+        cmd += ["--suite-kwargs", json.dumps(meta["suite_kwargs"], sort_keys=True)]
+    if meta.get("task_names"):
+        cmd += ["--tasks", ",".join(meta["task_names"])]
+    return shlex.join(cmd)
+
+
+class ExpertDataset:
+    """Read access to a dataset directory written by :mod:`torchrl_hdt.data.collect`.
+
+    See the module docstring for the layout.
+
+    Args:
+        root: the dataset directory.
+
+    Raises:
+        FileNotFoundError: if ``root/meta.json`` does not exist (the message says how to collect).
+
+    Examples:
+        >>> ExpertDataset("no/such/dir")
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: no expert dataset at 'no/such/dir' (no meta.json); collect one with: python -m torchrl_hdt.data.collect --suite SUITE --episodes N --demos 1 --noise 0.1 --out no/such/dir
+    """
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        meta_path = self.root / "meta.json"
+        if not meta_path.is_file():
+            raise FileNotFoundError(
+                f"no expert dataset at {str(root)!r} (no meta.json); collect one with: python -m "
+                f"torchrl_hdt.data.collect --suite SUITE --episodes N --demos 1 --noise 0.1 --out {root}")
+        self.meta: dict = json.loads(meta_path.read_text())
+        self._tasks = {t["name"]: Task(t["task_id"], t["name"], t["split"]) for t in self.meta["tasks"]}
+        self._stats: dict | None = None
+
+    @property
+    def episode_length(self) -> int:
+        """``T``, the length of every episode."""
+        return self.meta["episode_length"]
+
+    @property
+    def command(self) -> str:
+        """The collect command that creates (or finishes) this dataset."""
+        return collect_command(self.meta, self.root)
+
+    def tasks(self, split: str | None = None) -> list[Task]:
+        """The dataset's tasks, by ``task_id``; only those of ``split`` (``"train"``/``"test"``) if
+        given."""
+        if split not in (None, "train", "test"):
+            raise ValueError(f"split must be 'train', 'test' or None, got {split!r}")
+        return [t for t in self._tasks.values() if split is None or t.split == split]
+
+    def task(self, key: int | str | Task) -> Task:
+        """Looks a task up by name or ``task_id``.
+
+        Raises:
+            ValueError: for an unknown task, naming the available ones.
+        """
+        name = key.name if isinstance(key, Task) else key
+        for t in self._tasks.values():
+            if t.name == name or (isinstance(name, int) and t.task_id == name):
+                return t
+        raise ValueError(f"unknown task {key!r} in {self.root}; available: {', '.join(self._tasks)}")
+
+    def _path(self, part: str, task: int | str | Task) -> Path:
+        return self.root / part / self.task(task).name
+
+    def is_complete(self, task: int | str | Task | None = None) -> bool:
+        """Whether the task's parts are all written (episodes for a training task, demos always);
+        without a task: whether every task is and ``stats.json`` exists."""
+        if task is None:
+            return (self.root / "stats.json").is_file() and all(map(self.is_complete, self._tasks))
+        task = self.task(task)
+        parts = PARTS if task.split == "train" else ("demos",)
+        return all(self._path(p, task).is_dir() for p in parts)
+
+    def _load(self, part: str, task: int | str | Task) -> TensorDictBase:
+        task = self.task(task)
+        if part == "episodes" and task.split != "train":
+            raise ValueError(f"{task.name!r} is a {task.split} task: it has demos only")
+        path = self._path(part, task)
+        if not path.is_dir():
+            raise FileNotFoundError(f"{part} of task {task.name!r} not collected (yet) in {self.root}; "
+                                    f"finish the collection with: {self.command}")
+        return TensorDict.load_memmap(path)
+
+    def episodes(self, task: int | str | Task) -> TensorDictBase:
+        """The noisy expert episodes ``[E, T]`` of a training task (memory-mapped; treat as read-only)."""
+        return self._load("episodes", task)
+
+    def demos(self, task: int | str | Task) -> TensorDictBase:
+        """The noise-free demonstrations ``[D, T]`` of any task (memory-mapped; treat as read-only)."""
+        return self._load("demos", task)
+
+    @property
+    def stats(self) -> dict:
+        """``stats.json`` with ``obs_loc`` / ``obs_scale`` as float32 tensors ``[obs_dim]``."""
+        if self._stats is None:
+            path = self.root / "stats.json"
+            if not path.is_file():
+                raise FileNotFoundError(f"{path} missing: the collection is unfinished; finish it "
+                                        f"with: {self.command}")
+            stats = json.loads(path.read_text())
+            for k in ("obs_loc", "obs_scale"):
+                stats[k] = torch.tensor(stats[k], dtype=torch.float32)
+            self._stats = stats
+        return self._stats
+
+    def __repr__(self) -> str:
+        m = self.meta
+        n_train, n_test = len(self.tasks("train")), len(self.tasks("test"))
+        done = sum(map(self.is_complete, self._tasks))
+        return (f"{type(self).__name__}(root={str(self.root)!r}, suite={m['suite']!r}, "
+                f"train={n_train} tasks x {m['episodes']} episodes, test={n_test} tasks, "
+                f"demos={m['demos']}/task, T={m['episode_length']}, obs_dim={m['obs_dim']}, "
+                f"act_dim={m['act_dim']}, noise={m['noise']}, complete={done}/{len(self._tasks)} tasks)")
+
+
+def compute_stats(dataset: ExpertDataset) -> dict:
+    """The normalisation statistics of ``stats.json`` (see the module docstring), from the episodes
+    of the dataset's training tasks only.
+
+    Accumulates float64 sums task by task, so memory stays at one task's episodes.
+    """
+    tasks = dataset.tasks("train")
+    if not tasks:
+        raise ValueError(f"{dataset.root} has no training task to compute statistics from")
+    total = torch.zeros(dataset.meta["obs_dim"], dtype=torch.float64)
+    total_sq = torch.zeros_like(total)
+    count, max_return = 0, 0.0
+    for task in tasks:
+        td = dataset.episodes(task)
+        obs = td["observation"].reshape(-1, total.numel()).double()
+        total += obs.sum(0)
+        total_sq += obs.square().sum(0)
+        count += obs.shape[0]
+        max_return = max(max_return, td["return_to_go"][:, 0].abs().max().item())
+    loc = total / count
+    scale = (total_sq / count - loc.square()).clamp_min(0).sqrt().clamp_min(OBS_SCALE_MIN)
+    return {"obs_loc": loc.tolist(), "obs_scale": scale.tolist(),
+            "return_scale": max_return if max_return > 0 else 1.0,
+            "obs_scale_min": OBS_SCALE_MIN, "transitions": count, "tasks": [t.name for t in tasks]}

@@ -1,0 +1,227 @@
+"""Multi-task batches of Algorithm 1: M context windows of every task, each with a demo of its task.
+
+Written by hand rather than with TorchRL's ``SliceSampler`` / ``TensorDictReplayBuffer``:
+
+* a window ending at step ``t < K - 1`` must be *left-padded* to ``K`` steps with a ``mask``
+  (``SliceSampler`` returns shorter slices, or none, at episode starts);
+* the batch must hold exactly ``M`` windows of every task (a per-task stratification);
+* each window is paired with a whole demonstration of its own task.
+
+Each is a few index-tensor ops over the datasets held in memory, one gather per key for the whole
+batch (:func:`gather_windows`); there is no per-sample Python loop. The data are copied into RAM
+(on ``device``) once: Meta-World at the paper's volume (45 tasks x 1000 episodes x 200 steps) takes
+about 1.6 GB, PointMaze's (50 x 100 x 300) 0.1 GB.
+
+Values are raw (unnormalised): the model normalises them with ``dataset.stats``, the same way at
+rollout time.
+
+Batch keys (``B = n_tasks * M``, ``K`` the context, ``H = T`` the demo length):
+
+==============================  ==================  =========================================
+key                             shape               meaning
+==============================  ==================  =========================================
+``observation``                 ``[B, K, obs]``     float32, steps ``t-K+1 .. t``
+``action``                      ``[B, K, act]``     float32, the targets
+``return_to_go``                ``[B, K, 1]``       float32, raw
+``timestep``                    ``[B, K]``          int64
+``mask``                        ``[B, K]``          bool, False on the left padding (zeros)
+``task_id``                     ``[B]``             int64, the suite's task id
+``("demo", "observation")``     ``[B, H, obs]``     a whole noise-free demo of the same task
+``("demo", "return_to_go")``    ``[B, H, 1]``
+``("demo", "timestep")``        ``[B, H]``
+``("demo", "mask")``            ``[B, H]``          all True (demos are whole episodes)
+``("demo", "action")``          ``[B, H, act]``     only with ``demo_actions=True`` (meta-IL)
+==============================  ==================  =========================================
+
+Rows ``i * M .. (i + 1) * M - 1`` belong to the ``i``-th task of ``sampler.tasks``.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from torchrl_hdt.data.dataset import ExpertDataset
+from torchrl_hdt.envs.suite import Task
+
+__all__ = ["MultiTaskSampler", "demo_batch", "gather_windows", "gather_demos"]
+
+WINDOW_KEYS = ("observation", "action", "return_to_go")
+DEMO_KEYS = ("observation", "return_to_go")
+
+
+def gather_windows(episodes: TensorDictBase, episode: torch.Tensor, end: torch.Tensor,
+                   context: int) -> TensorDict:
+    """Left-padded windows of ``context`` steps ending at step ``end`` of episode ``episode``.
+
+    Args:
+        episodes: ``[N, T]`` episodes (any keys with the two batch dims).
+        episode: ``[B]`` int64 episode indices into ``N``.
+        end: ``[B]`` int64 last step of each window, in ``[0, T)``.
+        context: ``K``.
+
+    Returns:
+        A ``[B, K]`` TensorDict of ``episodes``' keys plus ``"timestep"`` (int64) and ``"mask"``
+        (bool, False on the left padding); padded entries are zero.
+
+    Examples:
+        >>> eps = TensorDict({"x": torch.arange(10.0).reshape(2, 5, 1)}, [2, 5])
+        >>> w = gather_windows(eps, torch.tensor([1]), torch.tensor([1]), context=3)
+        >>> w["x"][0, :, 0].tolist(), w["timestep"][0].tolist(), w["mask"][0].tolist()
+        ([0.0, 5.0, 6.0], [0, 0, 1], [False, True, True])
+    """
+    steps = end.unsqueeze(-1) + torch.arange(1 - context, 1, device=end.device)  # [B, K]
+    mask = steps >= 0
+    steps = steps.clamp_min(0)
+    out = episodes[episode.unsqueeze(-1), steps]
+
+    def zero_padding(x: torch.Tensor) -> torch.Tensor:
+        return x.masked_fill_(~mask.view(*mask.shape, *(1,) * (x.ndim - 2)), 0)
+
+    out = out.apply_(zero_padding)
+    out.set("timestep", steps.masked_fill_(~mask, 0))
+    out.set("mask", mask)
+    return out
+
+
+def gather_demos(demos: TensorDictBase, index: torch.Tensor) -> TensorDict:
+    """Whole demonstrations ``demos[index]`` (``[B, H]``) with ``"timestep"`` and an all-True ``"mask"``.
+
+    Examples:
+        >>> demos = TensorDict({"observation": torch.zeros(3, 4, 2)}, [3, 4])
+        >>> d = gather_demos(demos, torch.tensor([2, 0]))
+        >>> d["observation"].shape, d["timestep"][0].tolist(), bool(d["mask"].all())
+        (torch.Size([2, 4, 2]), [0, 1, 2, 3], True)
+    """
+    out = demos[index]
+    length = demos.shape[1]
+    out.set("timestep", torch.arange(length, device=index.device).repeat(len(index), 1))
+    out.set("mask", torch.ones(len(index), length, dtype=torch.bool, device=index.device))
+    return out
+
+
+def _batch(episodes: TensorDictBase, demos: TensorDictBase, episode: torch.Tensor, end: torch.Tensor,
+           demo: torch.Tensor, task_id: torch.Tensor, context: int) -> TensorDict:
+    out = gather_windows(episodes, episode, end, context)
+    out.batch_size = out.batch_size[:1]
+    out.set("task_id", task_id)
+    out.set("demo", gather_demos(demos, demo))
+    return out
+
+
+def _to_ram(td: TensorDictBase, keys: Sequence[str], device) -> TensorDict:
+    return td.select(*keys).to_tensordict().to(device)
+
+
+class MultiTaskSampler:
+    """Algorithm 1's batch: ``M`` windows of ``K`` steps of every task, each with a demo of its task.
+
+    A window ends at a uniformly drawn step ``t`` of a uniformly drawn episode of its task and covers
+    steps ``t-K+1 .. t`` (left-padded with zeros and ``mask=False`` before the episode start). Each
+    window is paired with a demonstration drawn uniformly from its own task's demos. See the module
+    docstring for the keys and shapes.
+
+    Args:
+        dataset: an :class:`~torchrl_hdt.data.dataset.ExpertDataset`.
+        tasks: task names, ids or :class:`Task` s (default: the dataset's training tasks; only
+            training tasks have episodes).
+        batch_per_task: ``M``.
+        context: ``K``.
+        demo_actions: also return ``("demo", "action")`` (meta-IL); the hypernetwork never reads it.
+        device: where the data live and batches are made.
+        seed: seed of the sampler's generator (``None``: drawn from torch's global RNG).
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_hdt.data.collect import collect
+        >>> out = tempfile.mkdtemp()
+        >>> _ = collect("pointmaze", out, episodes=2, demos=1, tasks=["s3_3-g1_1", "s4_4-g2_2"],
+        ...             suite_kwargs={"max_episode_steps": 30}, progress=False)
+        >>> sampler = MultiTaskSampler(ExpertDataset(out), batch_per_task=4, context=20, seed=0)
+        >>> batch = sampler.sample()
+        >>> batch.shape, batch["observation"].shape, batch["demo", "observation"].shape
+        (torch.Size([8]), torch.Size([8, 20, 6]), torch.Size([8, 30, 6]))
+        >>> batch["task_id"].tolist()
+        [0, 0, 0, 0, 30, 30, 30, 30]
+    """
+
+    def __init__(self, dataset: ExpertDataset, tasks: Sequence[int | str | Task] | None = None,
+                 batch_per_task: int = 16, context: int = 20, demo_actions: bool = False,
+                 device: torch.device | str = "cpu", seed: int | None = None):
+        self.dataset = dataset
+        self.tasks = [dataset.task(t) for t in tasks] if tasks is not None else dataset.tasks("train")
+        if not self.tasks:
+            raise ValueError(f"no tasks to sample from in {dataset.root}")
+        self.batch_per_task, self.context, self.demo_actions = batch_per_task, context, demo_actions
+        self.device = torch.device(device)
+        demo_keys = DEMO_KEYS + (("action",) if demo_actions else ())
+        episodes = [_to_ram(dataset.episodes(t), WINDOW_KEYS, self.device) for t in self.tasks]
+        demos = [_to_ram(dataset.demos(t), demo_keys, self.device) for t in self.tasks]
+        self.n_episodes, self.n_demos = episodes[0].shape[0], demos[0].shape[0]
+        self._episodes = torch.cat(episodes)  # [n_tasks * E, T], task i at rows i * E ..
+        self._demos = torch.cat(demos)  # [n_tasks * D, T]
+        self.generator = torch.Generator(self.device)
+        self.generator.manual_seed(seed if seed is not None else int(torch.randint(2**62, ())))
+        n = len(self.tasks)
+        self._task_index = torch.arange(n, device=self.device).repeat_interleave(batch_per_task)
+        self._task_id = torch.tensor([t.task_id for t in self.tasks],
+                                     device=self.device).repeat_interleave(batch_per_task)
+
+    @property
+    def batch_size(self) -> int:
+        """``n_tasks * M``."""
+        return len(self._task_index)
+
+    def _randint(self, high: int) -> torch.Tensor:
+        return torch.randint(high, (self.batch_size,), generator=self.generator, device=self.device)
+
+    def sample(self) -> TensorDict:
+        """One batch ``[n_tasks * M]`` (keys in the module docstring)."""
+        length = self._episodes.shape[1]
+        episode = self._task_index * self.n_episodes + self._randint(self.n_episodes)
+        demo = self._task_index * self.n_demos + self._randint(self.n_demos)
+        return _batch(self._episodes, self._demos, episode, self._randint(length), demo,
+                      self._task_id, self.context)
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(tasks={len(self.tasks)}, batch_per_task={self.batch_per_task}, "
+                f"context={self.context}, episodes/task={self.n_episodes}, demos/task={self.n_demos}, "
+                f"demo_actions={self.demo_actions}, device={self.device})")
+
+
+def demo_batch(demos: TensorDictBase, batch_size: int, context: int, demo_actions: bool = False,
+               task_id: int = -1, generator: torch.Generator | None = None) -> TensorDict:
+    """Algorithm 4's (meta-IL) batch: ``M`` windows of the demonstration, each paired with it.
+
+    The windows (with their expert ``"action"`` targets) are drawn as in :class:`MultiTaskSampler`
+    from the given demonstration(s), and each is paired with the demonstration it comes from, without
+    actions unless ``demo_actions``. The keys are those of :class:`MultiTaskSampler`'s batches.
+
+    Args:
+        demos: the demonstration(s) in the dataset layout, ``[T]`` or ``[D, T]`` (e.g.
+            ``dataset.demos(test_task)``).
+        batch_size: ``M``.
+        context: ``K``.
+        demo_actions: also return ``("demo", "action")``.
+        task_id: the value of ``"task_id"`` (default -1: unknown).
+        generator: random generator on the demos' device.
+
+    Examples:
+        >>> T = 50
+        >>> demo = TensorDict({"observation": torch.randn(T, 6), "action": torch.rand(T, 2),
+        ...                    "return_to_go": torch.rand(T, 1)}, [T])
+        >>> batch = demo_batch(demo, batch_size=16, context=20, task_id=55)
+        >>> batch.shape, batch["action"].shape, ("demo", "action") in batch.keys(True)
+        (torch.Size([16]), torch.Size([16, 20, 2]), False)
+    """
+    if demos.batch_dims == 1:
+        demos = demos.unsqueeze(0)
+    n_demos, length = demos.shape
+    device = demos.device or torch.device("cpu")
+    demo_keys = DEMO_KEYS + (("action",) if demo_actions else ())
+    index = torch.randint(n_demos, (batch_size,), generator=generator, device=device)
+    end = torch.randint(length, (batch_size,), generator=generator, device=device)
+    task = torch.full((batch_size,), task_id, dtype=torch.int64, device=device)
+    return _batch(_to_ram(demos, WINDOW_KEYS, device), _to_ram(demos, demo_keys, device), index, end,
+                  index, task, context)
