@@ -1,0 +1,3 @@
+from torchrl_hdt.objectives.action_mse import ActionMSELoss
+
+__all__ = ["ActionMSELoss"]

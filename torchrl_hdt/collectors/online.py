@@ -1,0 +1,169 @@
+"""meta-LfO's online data: ε-greedy rollouts with TorchRL's ``Collector``, relabeled into a buffer.
+
+The pieces, all standard TorchRL but the ε-greedy module and the window sampling:
+
+* :func:`make_rollout_env`: a batch of envs of one task (``SerialEnv`` or ``ParallelEnv``), with
+  TorchRL's ``TargetReturn`` writing ``return_to_go`` (the demo's return, reduced by the rewards
+  collected so far) for the DT to condition on;
+* :class:`EpsilonGreedy`: with probability ε a uniformly random action (hand-written: TorchRL's
+  ``EGreedyModule`` works on discrete action specs only);
+* :func:`make_collector`: TorchRL's ``Collector``, one batch = one whole episode of every env;
+* :class:`OnlineEpisodeBuffer`: a ``TensorDictReplayBuffer`` over ``LazyTensorStorage`` with
+  TorchRL's ``Reward2GoTransform`` relabeling every stored episode's ``return_to_go`` with its
+  actual rewards; windows are drawn with the same left-padded gather as the offline datasets.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
+from torchrl.envs.transforms import Reward2GoTransform, TargetReturn
+
+from torchrl_hdt.data.sampler import gather_windows
+from torchrl_hdt.envs.suite import Suite
+
+__all__ = ["EpsilonGreedy", "make_rollout_env", "make_collector", "OnlineEpisodeBuffer",
+           "EPISODE_KEYS"]
+
+#: what an online episode keeps (everything the DT and the success bookkeeping read)
+EPISODE_KEYS = ("observation", "action", "return_to_go", ("next", "reward"), ("next", "success"),
+                ("next", "done"), ("next", "truncated"), ("next", "terminated"))
+
+
+class EpsilonGreedy(TensorDictModuleBase):
+    """Replaces ``"action"`` by a uniform random action in ``[low, high]`` with probability ``eps``
+    (independently for every env of the batch).
+
+    Args:
+        eps: exploration rate ε (paper: 0.2).
+        low, high: action bounds (scalars or tensors).
+        action_key: where the action is.
+        seed: seeds the module's own generator (see :meth:`set_seed`).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> explore = EpsilonGreedy(eps=1.0, low=-1.0, high=1.0, seed=0)
+        >>> td = explore(TensorDict(action=torch.zeros(1000, 2), batch_size=[1000]))
+        >>> bool((td["action"] != 0).all()), bool((td["action"].abs() <= 1).all())
+        (True, True)
+    """
+
+    def __init__(self, eps: float, low=-1.0, high=1.0, action_key: str = "action", seed: int = 0):
+        super().__init__()
+        if not 0.0 <= eps <= 1.0:
+            raise ValueError(f"eps must be in [0, 1], got {eps}")
+        self.eps, self.action_key = eps, action_key
+        self.low, self.high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+        self.in_keys = self.out_keys = [action_key]
+        self.generator = torch.Generator()
+        self.set_seed(seed)
+
+    def set_seed(self, seed: int) -> None:
+        self.generator.manual_seed(int(seed))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key)
+        if self.eps == 0.0:
+            return tensordict
+        batch = action.shape[:-1]
+        explore = torch.rand(batch, generator=self.generator) < self.eps
+        random = self.low + (self.high - self.low) * torch.rand(action.shape, generator=self.generator)
+        tensordict.set(self.action_key, torch.where(explore.unsqueeze(-1), random.to(action), action))
+        return tensordict
+
+
+def make_rollout_env(suite: Suite, task, num_envs: int, target_return: float, seed: int = 0,
+                     parallel: bool = False, **env_kwargs) -> TransformedEnv:
+    """``num_envs`` envs of ``task`` stepping as one batch, with ``return_to_go`` from
+    ``TargetReturn(target_return, mode="reduce")``.
+
+    Args:
+        suite: the task suite.
+        task: task id, name or :class:`~torchrl_hdt.envs.suite.Task`.
+        num_envs: batch size (meta-LfO: the 20 episodes of one iteration).
+        target_return: the return to condition on (meta-LfO: the demonstration's return).
+        seed: seeds the batch (env ``i`` gets ``seed + i``).
+        parallel: one process per env (``ParallelEnv``) instead of stepping them in this process.
+        env_kwargs: passed to ``suite.make_env``.
+    """
+    factory = suite.env_factory(task, **env_kwargs)
+    batched = (ParallelEnv if parallel else SerialEnv)(num_envs, factory)
+    env = TransformedEnv(batched, TargetReturn(float(target_return), mode="reduce",
+                                               out_keys=["return_to_go"]))
+    env.set_seed(seed)
+    return env
+
+
+def make_collector(env, policy, episode_length: int) -> Collector:
+    """TorchRL's ``Collector`` yielding one whole episode of every env per batch
+    (``[num_envs, episode_length]``)."""
+    return Collector(env, policy, frames_per_batch=env.batch_size.numel() * episode_length,
+                     total_frames=-1, reset_at_each_iter=True, trust_policy=True)
+
+
+class OnlineEpisodeBuffer:
+    """Collected episodes, relabeled with TorchRL's ``Reward2GoTransform`` on the way in.
+
+    Args:
+        capacity: most episodes kept (oldest dropped first).
+        episode_length: T.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> buffer = OnlineEpisodeBuffer(capacity=10, episode_length=3)
+        >>> done = torch.tensor([False, False, True]).expand(2, 3).unsqueeze(-1)
+        >>> eps = TensorDict({"observation": torch.zeros(2, 3, 4), "action": torch.zeros(2, 3, 2),
+        ...                   "return_to_go": torch.full((2, 3, 1), 99.0),
+        ...                   ("next", "reward"): torch.ones(2, 3, 1), ("next", "done"): done},
+        ...                  batch_size=[2, 3])
+        >>> buffer.extend(eps)
+        >>> buffer.episodes["return_to_go"][0, :, 0].tolist()  # relabeled: 99 -> actual returns
+        [3.0, 2.0, 1.0]
+        >>> buffer.sample_windows(5, context=2)["observation"].shape
+        torch.Size([5, 2, 4])
+    """
+
+    def __init__(self, capacity: int, episode_length: int):
+        self.episode_length = episode_length
+        self.buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(capacity),
+            transform=Reward2GoTransform(gamma=1.0, in_keys=[("next", "reward")],
+                                         out_keys=["return_to_go"], done_key="done"))
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    def extend(self, episodes: TensorDictBase) -> None:
+        """Stores whole episodes ``[E, T]`` (relabeling their ``return_to_go``)."""
+        if episodes.batch_dims != 2 or episodes.shape[1] != self.episode_length:
+            raise ValueError(f"expected whole episodes [E, {self.episode_length}], got {tuple(episodes.shape)}")
+        keep = [k for k in EPISODE_KEYS if k in episodes.keys(include_nested=True)]
+        self.buffer.extend(episodes.select(*keep).to_tensordict())
+
+    @property
+    def episodes(self) -> TensorDictBase:
+        """Every stored episode ``[E, T]``."""
+        return self.buffer.storage[: len(self.buffer)]
+
+    def sample_windows(self, batch_size: int, context: int,
+                       generator: torch.Generator | None = None) -> TensorDict:
+        """``batch_size`` left-padded windows of ``context`` steps, uniform over stored steps."""
+        if len(self) == 0:
+            raise RuntimeError("the buffer is empty: collect episodes first")
+        episode = torch.randint(len(self), (batch_size,), generator=generator)
+        end = torch.randint(self.episode_length, (batch_size,), generator=generator)
+        windows = gather_windows(self.episodes.select("observation", "action", "return_to_go"),
+                                 episode, end, context)
+        windows.batch_size = windows.batch_size[:1]
+        return windows
+
+    def state_dict(self) -> dict:
+        return self.buffer.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.buffer.load_state_dict(state)

@@ -1,0 +1,82 @@
+"""Training and adaptation hyperparameters: the paper's (appendix, "Hyper-parameters") and a small
+preset that runs the whole pipeline on a 2-core CPU.
+
+Examples:
+    >>> cfg = get_pipeline_preset("paper")
+    >>> cfg.context, cfg.batch_per_task, cfg.lr, cfg.lfo_episodes_per_iteration, cfg.eps
+    (20, 16, 0.0001, 20, 0.2)
+    >>> cfg.lfo_iterations * cfg.lfo_episodes_per_iteration  # the online budget
+    4000
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+__all__ = ["PipelineConfig", "PIPELINE_PRESETS", "get_pipeline_preset"]
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Every knob of the four algorithms (defaults: the paper's)."""
+
+    model: str = "hdt"  #: model preset (see ``torchrl_hdt.presets``)
+    # expert data
+    episodes_per_task: int = 1000  #: noisy expert episodes per training task (PointMaze: 100)
+    demos_per_task: int = 1
+    expert_noise: float = 0.1
+    # shared by every stage
+    context: int = 20  #: K
+    batch_per_task: int = 16  #: M
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    warmup_steps: int = 1000
+    grad_clip: float = 0.25
+    autocast: bool = True  #: bf16 autocast on CPU (AMX)
+    # Algorithm 3: DT pre-training, and Algorithm 1: hypernetwork training
+    pretrain_iterations: int = 4000
+    hypernet_iterations: int = 4000
+    updates_per_iteration: int = 10
+    # Algorithm 4: meta-IL
+    il_iterations: int = 200
+    il_batch_size: int = 16
+    # Algorithm 2: meta-LfO
+    lfo_iterations: int = 200
+    lfo_episodes_per_iteration: int = 20
+    lfo_updates_per_iteration: int = 10
+    lfo_batch_size: int = 16
+    lfo_lr: float = 1e-4
+    eps: float = 0.2  #: ε-greedy exploration rate
+    # evaluation
+    eval_episodes: int = 10
+    checkpoint_interval: int = 50
+
+    def replace(self, **changes) -> "PipelineConfig":
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PIPELINE_PRESETS: dict[str, PipelineConfig] = {
+    "paper": PipelineConfig(),
+    # about 15 minutes end to end on a 2-core CPU for PointMaze (see README for the measured time)
+    "small": PipelineConfig(
+        model="hdt-small", episodes_per_task=10, demos_per_task=1, batch_per_task=4,
+        lr=1e-3, warmup_steps=50, pretrain_iterations=60, hypernet_iterations=30,
+        updates_per_iteration=10, il_iterations=50, lfo_iterations=5, lfo_episodes_per_iteration=10,
+        lfo_updates_per_iteration=20, lfo_batch_size=64, lfo_lr=1e-3, eval_episodes=10,
+        checkpoint_interval=10),
+    # seconds, for tests
+    "tiny": PipelineConfig(
+        model="hdt-small", episodes_per_task=2, demos_per_task=1, batch_per_task=2, lr=1e-3,
+        warmup_steps=1, pretrain_iterations=2, hypernet_iterations=2, updates_per_iteration=2,
+        il_iterations=2, il_batch_size=4, lfo_iterations=2, lfo_episodes_per_iteration=2,
+        lfo_updates_per_iteration=2, lfo_batch_size=4, eval_episodes=2, checkpoint_interval=1,
+        autocast=False),
+}
+
+
+def get_pipeline_preset(name: str) -> PipelineConfig:
+    if name not in PIPELINE_PRESETS:
+        raise ValueError(f"unknown pipeline preset {name!r}; available: {', '.join(PIPELINE_PRESETS)}")
+    return PIPELINE_PRESETS[name]

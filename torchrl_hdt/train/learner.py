@@ -1,0 +1,72 @@
+"""One gradient update of the action-MSE loss, shared by every stage.
+
+Holds the optimiser (AdamW over exactly the parameters the stage trains: the whole DT, the
+hypernetwork, the adapters ψ or the prompt), a linear warm-up, gradient clipping and optional bf16
+autocast (AMX on CPU). Parameters outside ``params`` get ``requires_grad=False`` from the caller, so
+no gradient is computed for them.
+"""
+from __future__ import annotations
+
+from typing import Iterable
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_hdt.objectives import ActionMSELoss
+
+__all__ = ["Learner"]
+
+
+class Learner:
+    """AdamW + warm-up + clipping around an :class:`~torchrl_hdt.objectives.ActionMSELoss`.
+
+    Args:
+        loss: the loss module (its actor is run on every batch).
+        params: the trained parameters.
+        lr, weight_decay, warmup_steps, grad_clip: optimisation settings.
+        autocast: run forward and backward under ``torch.autocast(device, torch.bfloat16)``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
+        >>> from torchrl_hdt.objectives import ActionMSELoss
+        >>> dt = DecisionTransformer(6, 2, embed_dim=32)
+        >>> learner = Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), lr=1e-3)
+        >>> learner.state_dict().keys()
+        dict_keys(['optimizer', 'scheduler'])
+    """
+
+    def __init__(self, loss: ActionMSELoss, params: Iterable[torch.nn.Parameter], lr: float = 1e-4,
+                 weight_decay: float = 1e-4, warmup_steps: int = 0, grad_clip: float | None = 0.25,
+                 autocast: bool = False):
+        self.loss = loss
+        self.params = [p for p in params]
+        if not self.params:
+            raise ValueError("no parameters to train")
+        self.optimizer = torch.optim.AdamW(self.params, lr=lr, weight_decay=weight_decay)
+        warmup = max(1, warmup_steps)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda step: min(1.0, (step + 1) / warmup))
+        self.grad_clip, self.autocast = grad_clip, autocast
+
+    def update(self, batch: TensorDictBase) -> float:
+        """One step on ``batch``; returns the loss."""
+        device = self.params[0].device.type
+        with torch.autocast(device, torch.bfloat16, enabled=self.autocast):
+            loss = self.loss(batch)["loss"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite loss {loss.item()}: check the data and the learning rate")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.grad_clip:
+            torch.nn.utils.clip_grad_norm_(self.params, self.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        return float(loss.detach())
+
+    def state_dict(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])

@@ -1,0 +1,56 @@
+"""The offline loop shared by DT pre-training (Algorithm 3) and hypernetwork training (Algorithm 1):
+``updates_per_iteration`` updates per iteration on :class:`~torchrl_hdt.data.MultiTaskSampler`
+batches, run by the resumable :class:`~torchrl_hdt.train.stage.Stage`."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterable
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+
+from torchrl_hdt.data.dataset import ExpertDataset
+from torchrl_hdt.data.sampler import MultiTaskSampler
+from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.learner import Learner
+from torchrl_hdt.train.stage import GeneratorState, Stage
+
+__all__ = ["fit_offline", "set_normalization"]
+
+
+def set_normalization(dataset: ExpertDataset, *modules: torch.nn.Module) -> None:
+    """Copies the training tasks' statistics of ``dataset`` into every module's ``normalizer``."""
+    stats = dataset.stats
+    for m in modules:
+        if m is not None:
+            m.normalizer.set(stats["obs_loc"], stats["obs_scale"], stats["return_scale"])
+
+
+def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.nn.Module],
+                dataset: ExpertDataset, cfg: PipelineConfig, iterations: int, directory: str | Path,
+                seed: int = 0, logger=None, progress: bool = True) -> dict:
+    """Trains the parameters of ``trained`` modules (everything else in ``actor`` stays frozen).
+
+    Returns the stage's result (see :meth:`Stage.run`).
+    """
+    trained = list(trained)
+    trained_ids = {id(p) for m in trained for p in m.parameters()}
+    for p in actor.parameters():
+        p.requires_grad_(id(p) in trained_ids)
+    params = [p for m in trained for p in m.parameters()]
+    sampler = MultiTaskSampler(dataset, batch_per_task=cfg.batch_per_task, context=cfg.context,
+                               seed=seed)
+    learner = Learner(ActionMSELoss(actor), params, lr=cfg.lr, weight_decay=cfg.weight_decay,
+                      warmup_steps=cfg.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
+    state = {f"module{i}": m for i, m in enumerate(trained)}
+    state.update(learner=learner, sampler=GeneratorState(sampler.generator))
+
+    def step(_: int) -> dict:
+        actor.train()
+        losses = [learner.update(sampler.sample()) for _ in range(cfg.updates_per_iteration)]
+        return {"loss": sum(losses) / len(losses), "lr": learner.scheduler.get_last_lr()[0]}
+
+    torch.manual_seed(seed)
+    stage = Stage(name, directory, iterations, cfg.checkpoint_interval, logger, progress)
+    return stage.run(state, step)
