@@ -16,7 +16,9 @@ task (train and test), ``--demos`` noise-free demonstrations. The layout is desc
   (A ``SerialEnv`` of 10 envs was measured only ~20% faster on PointMaze and would tie the episodes'
   seeds to the batch layout, so there is no env batching; parallelism is over tasks.)
 * ``--workers W`` runs tasks in ``W`` spawned processes (``concurrent.futures``, so a crashed worker
-  is an error, not a hang); each worker writes whole task parts atomically.
+  is an error, not a hang); each worker writes whole task parts atomically. A script calling
+  ``collect(..., workers=W > 1)`` must guard it with ``if __name__ == "__main__":`` (spawn
+  re-imports the main module).
 * Resumable: re-running the same command skips the complete task parts and collects the rest;
   re-running with other settings on an existing directory is an error unless ``--overwrite``.
   Run one collection per directory at a time.
@@ -298,7 +300,7 @@ def write_report(dataset: ExpertDataset, suite: Suite) -> dict:
     write_json(dataset.root / "report.json", out)
 
     def fmt(row, key):
-        return f"{row[key]:.3g}" if key in row else "-"
+        return "-" if key not in row else f"{row[key]:.2f}" if key.endswith("success") else f"{row[key]:.1f}"
 
     m = dataset.meta
     lines = [f"# Expert dataset report: {m['suite']}", "",
@@ -306,7 +308,7 @@ def write_report(dataset: ExpertDataset, suite: Suite) -> dict:
              f"{m['demos']} demo(s) per task, episode length {m['episode_length']}, seed {m['seed']}, "
              f"suite kwargs {m['suite_kwargs']}. Success: the suite's paper criterion.", "",
              "| summary | value |", "| --- | --- |",
-             *(f"| {k} | {v:.3g} |" for k, v in summary.items()), "",
+             *(f"| {k} | {v:.2f} |" for k, v in summary.items()), "",
              "| task_id | task | split | demo success | demo return | episode success | episode return |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {r['task_id']} | {r['task']} | {r['split']} | {fmt(r, 'demos_success')} | "
@@ -349,4 +351,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (ValueError, FileNotFoundError) as err:  # a bad setting: the message, not a traceback
+        raise SystemExit(f"error: {err}")

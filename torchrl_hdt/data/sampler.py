@@ -110,8 +110,11 @@ def _batch(episodes: TensorDictBase, demos: TensorDictBase, episode: torch.Tenso
     return out
 
 
-def _to_ram(td: TensorDictBase, keys: Sequence[str], device) -> TensorDict:
-    return td.select(*keys).to_tensordict().to(device)
+def _same_length(tds: list[TensorDictBase]) -> int:
+    sizes = {td.shape[0] for td in tds}
+    if len(sizes) != 1:
+        raise ValueError(f"every task must have as many episodes (demos) as the others, got {sizes}")
+    return sizes.pop()
 
 
 class MultiTaskSampler:
@@ -156,11 +159,12 @@ class MultiTaskSampler:
         self.batch_per_task, self.context, self.demo_actions = batch_per_task, context, demo_actions
         self.device = torch.device(device)
         demo_keys = DEMO_KEYS + (("action",) if demo_actions else ())
-        episodes = [_to_ram(dataset.episodes(t), WINDOW_KEYS, self.device) for t in self.tasks]
-        demos = [_to_ram(dataset.demos(t), demo_keys, self.device) for t in self.tasks]
-        self.n_episodes, self.n_demos = episodes[0].shape[0], demos[0].shape[0]
-        self._episodes = torch.cat(episodes)  # [n_tasks * E, T], task i at rows i * E ..
-        self._demos = torch.cat(demos)  # [n_tasks * D, T]
+        episodes = [dataset.episodes(t).select(*WINDOW_KEYS) for t in self.tasks]  # memmaps
+        demos = [dataset.demos(t).select(*demo_keys) for t in self.tasks]
+        self.n_episodes, self.n_demos = _same_length(episodes), _same_length(demos)
+        # one copy from the memmaps into RAM: [n_tasks * E, T], task i at rows i * E .. (i + 1) * E - 1
+        self._episodes = torch.cat(episodes).to(self.device)
+        self._demos = torch.cat(demos).to(self.device)
         self.generator = torch.Generator(self.device)
         self.generator.manual_seed(seed if seed is not None else int(torch.randint(2**62, ())))
         n = len(self.tasks)
@@ -182,7 +186,7 @@ class MultiTaskSampler:
         episode = self._task_index * self.n_episodes + self._randint(self.n_episodes)
         demo = self._task_index * self.n_demos + self._randint(self.n_demos)
         return _batch(self._episodes, self._demos, episode, self._randint(length), demo,
-                      self._task_id, self.context)
+                      self._task_id.clone(), self.context)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(tasks={len(self.tasks)}, batch_per_task={self.batch_per_task}, "
@@ -223,5 +227,5 @@ def demo_batch(demos: TensorDictBase, batch_size: int, context: int, demo_action
     index = torch.randint(n_demos, (batch_size,), generator=generator, device=device)
     end = torch.randint(length, (batch_size,), generator=generator, device=device)
     task = torch.full((batch_size,), task_id, dtype=torch.int64, device=device)
-    return _batch(_to_ram(demos, WINDOW_KEYS, device), _to_ram(demos, demo_keys, device), index, end,
-                  index, task, context)
+    demos = demos.to_tensordict()  # plain tensors, even if memory-mapped
+    return _batch(demos.select(*WINDOW_KEYS), demos.select(*demo_keys), index, end, index, task, context)
