@@ -10,7 +10,9 @@ Written by hand rather than with TorchRL's ``SliceSampler`` / ``TensorDictReplay
 Each is a few index-tensor ops over the datasets held in memory, one gather per key for the whole
 batch (:func:`gather_windows`); there is no per-sample Python loop. The data are copied into RAM
 (on ``device``) once: Meta-World at the paper's volume (45 tasks x 1000 episodes x 200 steps) takes
-about 1.6 GB, PointMaze's (50 x 100 x 300) 0.1 GB.
+about 1.6 GB, PointMaze's (50 x 100 x 300) about 55 MB. Keeping the memmaps and gathering task
+by task instead was measured 3x slower (23 ms against 8 ms per 45 x 16 x 20 batch, loaded CPU).
+About half of a batch's time is writing the demos out: ``[B, H, obs]`` is 22 MB for Meta-World.
 
 Values are raw (unnormalised): the model normalises them with ``dataset.stats``, the same way at
 rollout time.
