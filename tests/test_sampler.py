@@ -50,7 +50,8 @@ def test_shapes_and_dtypes(dataset, m, k):
                 "mask": ((b, k), torch.bool), "task_id": ((b,), torch.int64),
                 ("demo", "observation"): ((b, T, OBS), torch.float32),
                 ("demo", "return_to_go"): ((b, T, 1), torch.float32),
-                ("demo", "timestep"): ((b, T), torch.int64), ("demo", "mask"): ((b, T), torch.bool)}
+                ("demo", "timestep"): ((b, T), torch.int64), ("demo", "mask"): ((b, T), torch.bool),
+                ("demo", "id"): ((b,), torch.int64)}
     assert set(batch.keys(True, True)) == set(expected)
     for key, (shape, dtype) in expected.items():
         assert batch[key].shape == shape and batch[key].dtype == dtype, key
@@ -147,3 +148,11 @@ def test_gather_windows_longer_context_than_episode():
     eps = TensorDict({"x": torch.arange(1.0, 4.0).reshape(1, 3, 1)}, [1, 3])
     w = gather_windows(eps, torch.tensor([0]), torch.tensor([2]), context=5)
     assert w["x"][0, :, 0].tolist() == [0, 0, 1, 2, 3] and w["mask"][0].tolist() == [False] * 2 + [True] * 3
+
+
+def test_demo_ids_identify_demos(dataset):
+    batch = MultiTaskSampler(dataset, batch_per_task=4, context=3, seed=0).sample()
+    ids, obs = batch["demo", "id"], batch["demo", "observation"]
+    for i in range(len(ids)):
+        for j in range(len(ids)):
+            assert bool(ids[i] == ids[j]) == torch.equal(obs[i], obs[j])

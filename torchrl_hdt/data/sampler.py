@@ -32,6 +32,7 @@ key                             shape               meaning
 ``("demo", "return_to_go")``    ``[B, H, 1]``
 ``("demo", "timestep")``        ``[B, H]``
 ``("demo", "mask")``            ``[B, H]``          all True (demos are whole episodes)
+``("demo", "id")``              ``[B]``             int64, which demo (equal ids: the same demo)
 ``("demo", "action")``          ``[B, H, act]``     only with ``demo_actions=True`` (meta-IL)
 ==============================  ==================  =========================================
 
@@ -108,7 +109,10 @@ def _batch(episodes: TensorDictBase, demos: TensorDictBase, episode: torch.Tenso
     out = gather_windows(episodes, episode, end, context)
     out.batch_size = out.batch_size[:1]
     out.set("task_id", task_id)
-    out.set("demo", gather_demos(demos, demo))
+    demo_td = gather_demos(demos, demo)
+    demo_td.batch_size = demo_td.batch_size[:1]
+    demo_td.set("id", demo)  # samples sharing a demo share one hypernetwork encoding
+    out.set("demo", demo_td)
     return out
 
 
