@@ -100,9 +100,12 @@ def make_rollout_env(suite: Suite, task, num_envs: int, target_return: float, se
 
 def make_collector(env, policy, episode_length: int) -> Collector:
     """TorchRL's ``Collector`` yielding one whole episode of every env per batch
-    (``[num_envs, episode_length]``)."""
+    (``[num_envs, episode_length]``).
+
+    The policy finds new episodes from ``step_count`` (no ``InitTracker`` needed)."""
     return Collector(env, policy, frames_per_batch=env.batch_size.numel() * episode_length,
-                     total_frames=-1, reset_at_each_iter=True, trust_policy=True)
+                     total_frames=-1, reset_at_each_iter=True, trust_policy=True,
+                     auto_register_policy_transforms=False)
 
 
 class OnlineEpisodeBuffer:

@@ -1,0 +1,122 @@
+"""meta-IL / meta-LfO on the real PointMaze suite with short episodes."""
+import copy
+
+import pytest
+import torch
+
+from torchrl_hdt.data.collect import collect
+from torchrl_hdt.data.dataset import ExpertDataset
+from torchrl_hdt.envs.suite import get_suite
+from torchrl_hdt.presets import build_model, get_preset
+from torchrl_hdt.train import (demo_without_actions, get_pipeline_preset, meta_il, meta_lfo,
+                               prepare_adaptation, set_normalization)
+from torchrl_hdt.train.learner import Learner
+
+T = 30
+TEST_TASK = "s3_2-g1_1"
+CFG = get_pipeline_preset("tiny").replace(lfo_iterations=3, lfo_episodes_per_iteration=2,
+                                          lfo_updates_per_iteration=2, checkpoint_interval=1)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    collect("pointmaze", root, episodes=2, demos=1, tasks=["s3_3-g1_1", TEST_TASK],
+            suite_kwargs={"max_episode_steps": T}, progress=False)
+    dataset = ExpertDataset(root)
+    suite = get_suite("pointmaze", max_episode_steps=T)
+    spec = get_preset("hdt-small")
+    backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)
+    set_normalization(dataset, backbone, hypernet)
+    return suite, dataset, spec, backbone, hypernet
+
+
+def snapshot(*modules):
+    return [{k: v.clone() for k, v in m.state_dict().items()} for m in modules]
+
+
+def assert_same(a, b):
+    for x, y in zip(a, b):
+        assert x.keys() == y.keys()
+        for k in x:
+            assert torch.equal(x[k], y[k]), k
+
+
+def test_meta_lfo_changes_only_the_adapters_and_never_reads_demo_actions(setup, tmp_path):
+    suite, dataset, spec, backbone, hypernet = setup
+    frozen = snapshot(backbone, hypernet)
+    demo = dataset.demos(TEST_TASK)[0]
+    with pytest.raises(ValueError, match="actions"):
+        meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo, CFG, tmp_path)
+    lfo_demo = demo_without_actions(demo)
+    assert "action" not in lfo_demo.keys()
+    adaptation = prepare_adaptation(spec, backbone, hypernet, lfo_demo)
+    dt = adaptation.actor.module
+    base = {k: v.clone() for k, v in dt.state_dict().items() if ".adapter." not in k}
+    psi = [p.clone() for p in adaptation.parameters()]
+    out = meta_lfo(adaptation, suite, TEST_TASK, lfo_demo, CFG, tmp_path, progress=False)
+    assert len(out["history"]) == 3 and all(len(h["success"]) == 2 for h in out["history"])
+    for k, v in dt.state_dict().items():
+        if k in base:
+            assert torch.equal(v, base[k]), k
+    assert any(not torch.equal(a, b) for a, b in zip(psi, adaptation.parameters()))
+    assert_same(frozen, snapshot(backbone, hypernet))  # the pre-trained models are untouched
+
+
+def test_meta_lfo_resume_equals_uninterrupted(setup, tmp_path, monkeypatch):
+    suite, dataset, spec, backbone, hypernet = setup
+    demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
+
+    def run(directory):
+        adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
+        out = meta_lfo(adaptation, suite, TEST_TASK, demo, CFG, directory, seed=1, progress=False)
+        return [p.detach().clone() for p in adaptation.parameters()], out["history"]
+
+    ref, ref_hist = run(tmp_path / "a")
+    calls = {"n": 0}
+    update = Learner.update
+
+    def dying_update(self, batch):
+        calls["n"] += 1
+        if calls["n"] == 4:  # in the second iteration
+            raise KeyboardInterrupt
+        return update(self, batch)
+
+    monkeypatch.setattr(Learner, "update", dying_update)
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "b")
+    monkeypatch.setattr(Learner, "update", update)
+    resumed, hist = run(tmp_path / "b")
+    for a, b in zip(ref, resumed):
+        assert torch.equal(a, b)
+    assert [h["success"] for h in hist] == [h["success"] for h in ref_hist]
+    assert [h["loss"] for h in hist] == [h["loss"] for h in ref_hist]
+
+
+def test_meta_il_needs_actions_and_trains_only_psi(setup, tmp_path):
+    suite, dataset, spec, backbone, hypernet = setup
+    demo = dataset.demos(TEST_TASK)[0]
+    adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
+    with pytest.raises(ValueError, match="actions"):
+        meta_il(adaptation, demo_without_actions(demo), CFG, tmp_path)
+    frozen = snapshot(backbone, hypernet)
+    psi = [p.clone() for p in adaptation.parameters()]
+    meta_il(adaptation, demo, CFG, tmp_path, progress=False)
+    assert any(not torch.equal(a, b) for a, b in zip(psi, adaptation.parameters()))
+    assert_same(frozen, snapshot(backbone, hypernet))
+
+
+@pytest.mark.parametrize("preset,init,n_params", [
+    ("hdt-small", "hypernet", 13_056), ("hdt-small", "random", 13_056), ("dt", None, None),
+    ("hdt-ia3", "hypernet", 3 * 4 * 512), ("pdt", None, min(T, 150) * 7)])
+def test_what_each_baseline_fine_tunes(setup, preset, init, n_params):
+    suite, dataset, _, _, _ = setup
+    spec = get_preset(preset)
+    backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)
+    demo = dataset.demos(TEST_TASK)[0]
+    adaptation = prepare_adaptation(spec, backbone, hypernet, demo, init=init or "hypernet")
+    n = sum(p.numel() for p in adaptation.parameters())
+    assert n == (n_params if n_params is not None else sum(p.numel() for p in backbone.parameters()))
+    td = dataset.episodes("s3_3-g1_1")[:2, :CFG.context].to_tensordict()
+    td["mask"] = torch.ones(2, CFG.context, dtype=torch.bool)
+    assert adaptation.actor(td)["action_pred"].shape == (2, CFG.context, 2)

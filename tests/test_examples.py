@@ -1,0 +1,56 @@
+"""The examples end to end (tiny preset, short episodes, one test task): minutes, not more."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMON = ["--preset", "tiny", "--episode-steps", "25", "--workers", "1", "--tasks", "s3_2-g1_1"]
+
+
+def run(script, run_dir, *extra):
+    return subprocess.run([sys.executable, str(ROOT / "examples" / script), "--run-dir", str(run_dir),
+                           *COMMON, *extra], capture_output=True, text=True, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def lfo_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("run")
+    return run_dir, run("meta_lfo.py", run_dir)
+
+
+def test_meta_lfo_end_to_end(lfo_run):
+    run_dir, proc = lfo_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "success before" in proc.stdout and "s3_2-g1_1" in proc.stdout
+    results = json.loads((run_dir / "results.json").read_text())
+    (task,) = results["tasks"]
+    assert task["task"] == "s3_2-g1_1" and 0.0 <= task["after"] <= 1.0
+    assert len(task["seeds"][0]["curve"]) == 2  # tiny preset: 2 meta-LfO iterations
+    assert (run_dir / "success_vs_episodes.png").stat().st_size > 10_000
+    assert (run_dir / "data" / "report.md").exists()
+    assert list((run_dir / "logs").rglob("*.csv"))
+
+
+def test_rerun_is_a_noop_and_reproduces_the_table(lfo_run):
+    run_dir, first = lfo_run
+    again = run("meta_lfo.py", run_dir)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "resuming" in again.stderr and "iterations in" not in again.stderr
+    table = lambda out: out[out.index("meta-LfO on"):]  # noqa: E731
+    assert table(again.stdout) == table(first.stdout)
+
+
+def test_meta_il_end_to_end(lfo_run):
+    run_dir, _ = lfo_run  # reuses the data and the offline checkpoints
+    proc = run("meta_il.py", run_dir)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = json.loads((run_dir / "results_meta_il.json").read_text())
+    assert results["tasks"][0]["task"] == "s3_2-g1_1"
+
+
+def test_bad_flags_fail_clearly(tmp_path):
+    proc = run("meta_lfo.py", tmp_path, "--suite", "no-such-suite")
+    assert proc.returncode != 0 and "unknown suite" in proc.stderr

@@ -1,0 +1,57 @@
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_hdt.collectors import EpsilonGreedy, OnlineEpisodeBuffer
+
+
+def test_epsilon_greedy_rate_and_bounds():
+    explore = EpsilonGreedy(0.2, low=torch.tensor([-1.0, 0.0]), high=torch.tensor([1.0, 0.5]), seed=0)
+    td = TensorDict(action=torch.full((20000, 2), 0.25), batch_size=[20000])
+    out = explore(td)["action"]
+    changed = (out != 0.25).any(-1).float().mean().item()
+    assert abs(changed - 0.2) < 0.02
+    assert (out[:, 0].abs() <= 1).all() and (out[:, 1] >= 0).all() and (out[:, 1] <= 0.5).all()
+    assert torch.equal(EpsilonGreedy(0.0)(td.clone())["action"], td["action"])
+    with pytest.raises(ValueError):
+        EpsilonGreedy(1.5)
+
+
+def test_epsilon_greedy_is_seeded():
+    a = EpsilonGreedy(0.5, seed=3)(TensorDict(action=torch.zeros(50, 2), batch_size=[50]))["action"]
+    b = EpsilonGreedy(0.5, seed=3)(TensorDict(action=torch.zeros(50, 2), batch_size=[50]))["action"]
+    assert torch.equal(a, b)
+
+
+def episodes(e=3, t=6):
+    done = torch.zeros(e, t, 1, dtype=torch.bool)
+    done[:, -1] = True
+    return TensorDict({"observation": torch.randn(e, t, 4), "action": torch.rand(e, t, 2),
+                       "return_to_go": torch.full((e, t, 1), 123.0),
+                       ("next", "reward"): torch.randn(e, t, 1), ("next", "done"): done,
+                       "junk": torch.zeros(e, t)}, batch_size=[e, t])
+
+
+def test_relabeled_returns_are_reversed_cumsums():
+    buffer = OnlineEpisodeBuffer(capacity=10, episode_length=6)
+    eps = episodes()
+    buffer.extend(eps)
+    r = eps["next", "reward"]
+    expected = r.flip(1).cumsum(1).flip(1)
+    torch.testing.assert_close(buffer.episodes["return_to_go"], expected)
+    assert "junk" not in buffer.episodes.keys()
+
+
+def test_buffer_windows_and_capacity():
+    buffer = OnlineEpisodeBuffer(capacity=4, episode_length=6)
+    with pytest.raises(RuntimeError, match="empty"):
+        buffer.sample_windows(2, 3)
+    for _ in range(3):
+        buffer.extend(episodes(2))
+    assert len(buffer) == 4
+    w = buffer.sample_windows(64, 4, torch.Generator().manual_seed(0))
+    assert w.batch_size == (64,) and w["observation"].shape == (64, 4, 4)
+    pad = ~w["mask"]
+    assert (w["observation"][pad] == 0).all() and (w["timestep"][w["mask"]] >= 0).all()
+    with pytest.raises(ValueError, match="whole episodes"):
+        buffer.extend(episodes(2, t=5))

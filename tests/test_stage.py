@@ -1,0 +1,78 @@
+import pytest
+import torch
+
+from torchrl_hdt.train.stage import GeneratorState, Stage, atomic_save
+
+
+class Boom(RuntimeError):
+    pass
+
+
+def make(seed=0):
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Dropout(0.5), torch.nn.Linear(8, 1))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    gen = torch.Generator().manual_seed(seed)
+    return net, opt, gen
+
+
+def run(directory, iterations=7, fail_at=None, interval=2):
+    net, opt, gen = make()
+    calls = []
+
+    def step(it):
+        if it == fail_at:
+            raise Boom()
+        x = torch.randn(16, 3, generator=gen)
+        loss = net(x).pow(2).mean()  # dropout uses the global RNG
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        calls.append(it)
+        return {"loss": loss.item(), "extra": [it]}
+
+    stage = Stage("fit", directory, iterations, interval, progress=False)
+    out = stage.run({"net": net, "opt": opt, "gen": GeneratorState(gen)}, step)
+    return net, out, calls
+
+
+@pytest.mark.parametrize("fail_at", [0, 1, 3, 6])
+def test_resume_equals_uninterrupted(tmp_path, fail_at):
+    ref, ref_out, _ = run(tmp_path / "a")
+    with pytest.raises(Boom):
+        run(tmp_path / "b", fail_at=fail_at)
+    net, out, calls = run(tmp_path / "b")
+    assert calls[0] == (fail_at // 2) * 2  # lost at most the current interval
+    for p, q in zip(ref.parameters(), net.parameters()):
+        assert torch.equal(p, q)
+    assert [h["loss"] for h in out["history"]] == [h["loss"] for h in ref_out["history"]]
+
+
+def test_finished_stage_is_a_noop_and_loads_the_final_state(tmp_path):
+    ref, _, _ = run(tmp_path)
+    net, out, calls = run(tmp_path)
+    assert calls == [] and out["resumed_from"] == 7
+    for p, q in zip(ref.parameters(), net.parameters()):
+        assert torch.equal(p, q)
+    assert Stage("fit", tmp_path, 7).done
+
+
+def test_atomic_save_leaves_no_partial_file(tmp_path, monkeypatch):
+    path = tmp_path / "x.pt"
+    atomic_save({"a": 1}, path)
+
+    def broken(obj, f):
+        with open(f, "wb") as fh:
+            fh.write(b"half")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken)
+    with pytest.raises(OSError):
+        atomic_save({"a": 2}, path)
+    monkeypatch.undo()
+    assert torch.load(path) == {"a": 1}
+
+
+def test_bad_arguments(tmp_path):
+    with pytest.raises(ValueError):
+        Stage("x", tmp_path, iterations=3, interval=0)

@@ -1,0 +1,85 @@
+"""The offline half shared by the examples: expert data, model, DT pre-training, hypernetwork.
+
+Also :func:`parse_args`, which turns a dataclass of arguments (one ``help`` per field, CleanRL
+style) into a command line.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+
+from torchrl_hdt.data.collect import collect
+from torchrl_hdt.data.dataset import ExpertDataset
+from torchrl_hdt.envs.suite import Suite, get_suite
+from torchrl_hdt.modules.specs import HDTSpec
+from torchrl_hdt.presets import build_model, get_preset
+from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.hypernet import train_hypernetwork
+from torchrl_hdt.train.offline import set_normalization
+from torchrl_hdt.train.pretrain import pretrain_dt
+
+__all__ = ["arg", "parse_args", "Offline", "run_offline"]
+
+
+def arg(default: Any, help: str):
+    """A dataclass field with a help line (lists get their own copy)."""
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata={"help": help})
+    return field(default=default, metadata={"help": help})
+
+
+def parse_args(cls, argv=None):
+    """``--flag-name`` for every field of the dataclass ``cls``; returns an instance."""
+    parser = argparse.ArgumentParser(description=(cls.__doc__ or "").strip().split("\n")[0])
+    for f in dataclasses.fields(cls):
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        kwargs = {"default": default, "help": f"{f.metadata.get('help', '')} (default: {default})"}
+        if isinstance(default, list):
+            kwargs.update(type=type(default[0]) if default else str, nargs="+")
+        elif isinstance(default, bool):
+            kwargs.update(action=argparse.BooleanOptionalAction)
+        else:
+            kwargs.update(type=type(default))
+        parser.add_argument("--" + f.name.replace("_", "-"), **kwargs)
+    return cls(**vars(parser.parse_args(argv)))
+
+
+@dataclass
+class Offline:
+    """What the offline stages produce."""
+
+    suite: Suite
+    dataset: ExpertDataset
+    spec: HDTSpec
+    backbone: nn.Module
+    hypernet: nn.Module | None
+
+
+def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
+                workers: int = 2, seed: int = 0, logger=None, train_hypernet: bool = True,
+                progress: bool = True, suite_kwargs: dict | None = None) -> Offline:
+    """Collects (or resumes) the expert data, builds ``cfg.model``, pre-trains the DT and trains the
+    hypernetwork; every step resumes from its checkpoint and is a no-op once done.
+
+    ``suite_kwargs`` (e.g. ``{"max_episode_steps": 100}``) build the suite, for the data and the
+    online episodes alike."""
+    suite_kwargs = dict(suite_kwargs or {})
+    suite = get_suite(suite_name, **suite_kwargs)
+    collect(suite_name, data_dir, episodes=cfg.episodes_per_task, demos=cfg.demos_per_task,
+            noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
+            suite_kwargs=suite_kwargs)
+    dataset = ExpertDataset(data_dir)
+    spec = get_preset(cfg.model)
+    backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)
+    set_normalization(dataset, backbone, hypernet)
+    ckpt_dir = Path(run_dir) / "checkpoints" / cfg.model
+    pretrain_dt(spec, backbone, dataset, cfg, ckpt_dir, seed=seed, logger=logger, progress=progress)
+    if hypernet is not None and train_hypernet:
+        train_hypernetwork(backbone, hypernet, dataset, cfg, ckpt_dir, seed=seed, logger=logger,
+                           progress=progress)
+    return Offline(suite, dataset, spec, backbone, hypernet)
