@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torchrl.record.loggers.csv import CSVLogger
 
+from torchrl_hdt.collectors import make_rollout_env
 from torchrl_hdt.train import (atomic_save, data_efficiency, demo_without_actions, evaluate,
                                first_success, get_pipeline_preset, meta_lfo, prepare_adaptation)
 from torchrl_hdt.train.pipeline import arg, parse_args, run_offline
@@ -87,12 +88,14 @@ def main() -> None:
                 per_seed.append(torch.load(out_dir / "result.pt", weights_only=False))
                 continue
             adaptation = prepare_adaptation(off.spec, off.backbone, off.hypernet, demo, init=args.init)
-            eval_kw = dict(episodes=cfg.eval_episodes, seed=10_000 + seed, context=cfg.context,
-                           autocast=cfg.autocast)
+            # one batch of envs serves the online episodes and the greedy evaluations
+            env = make_rollout_env(suite, task, cfg.lfo_episodes_per_iteration, target, seed=seed)
+            eval_kw = dict(seed=10_000 + seed, context=cfg.context, autocast=cfg.autocast, env=env)
             before = evaluate(suite, task, adaptation.actor, target, **eval_kw)
             lfo = meta_lfo(adaptation, suite, task, demo, cfg, out_dir, seed=seed, logger=logger,
-                           name=f"meta_lfo-{task.name}-seed{seed}")
+                           name=f"meta_lfo-{task.name}-seed{seed}", env=env)
             after = evaluate(suite, task, adaptation.actor, target, **eval_kw)
+            env.close()
             result = {"seed": seed, "before": before["success_rate"], "after": after["success_rate"],
                       "first_success": first_success([h["success"] for h in lfo["history"]]),
                       "curve": [(h["episodes"], h["success_rate"]) for h in lfo["history"]]}

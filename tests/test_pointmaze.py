@@ -201,3 +201,23 @@ def test_registered():
     pytest.importorskip("torchrl_hdt.envs.metaworld")  # get_suite imports every built-in suite
     built = get_suite("pointmaze", goal_observable=False)
     assert isinstance(built, PointMazeSuite) and built.obs_dim == 4
+
+
+def test_batched_env_matches_single_envs_episode_by_episode():
+    from torchrl_hdt.envs.suite import seed_episodes
+
+    suite = PointMazeSuite(max_episode_steps=40)
+    expert = suite.make_expert(50)
+    batched = suite.make_env(50, num_envs=3)
+    assert batched.batch_size == (3,)
+    seed_episodes(batched, [11, 12, 13])
+    out = batched.rollout(40, expert, break_when_any_done=False)
+    assert out.shape == (3, 40) and out["next", "success"].shape == (3, 40, 1)
+    for i, seed in enumerate((11, 12, 13)):
+        single = suite.make_env(50)
+        seed_episodes(single, [seed])
+        ref = single.rollout(40, expert, break_when_any_done=False)
+        torch.testing.assert_close(out["observation"][i], ref["observation"])
+        torch.testing.assert_close(out["next", "reward"][i], ref["next", "reward"])
+    with pytest.raises(ValueError):
+        seed_episodes(batched, [1, 2])

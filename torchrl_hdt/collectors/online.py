@@ -2,7 +2,8 @@
 
 The pieces, all standard TorchRL but the ε-greedy module and the window sampling:
 
-* :func:`make_rollout_env`: a batch of envs of one task (``SerialEnv`` or ``ParallelEnv``), with
+* :func:`make_rollout_env`: a batch of envs of one task (the suite's vectorised env, or a
+  ``SerialEnv`` / ``ParallelEnv``), with
   TorchRL's ``TargetReturn`` writing ``return_to_go`` (the demo's return, reduced by the rewards
   collected so far) for the DT to condition on;
 * :class:`EpsilonGreedy`: with probability ε a uniformly random action (hand-written: TorchRL's
@@ -87,11 +88,14 @@ def make_rollout_env(suite: Suite, task, num_envs: int, target_return: float, se
         num_envs: batch size (meta-LfO: the 20 episodes of one iteration).
         target_return: the return to condition on (meta-LfO: the demonstration's return).
         seed: seeds the batch (env ``i`` gets ``seed + i``).
-        parallel: one process per env (``ParallelEnv``) instead of stepping them in this process.
+        parallel: one process per env (``ParallelEnv``); by default a vectorised suite steps the
+            batch as one env (``suite.make_env(task, num_envs=...)``), others as a ``SerialEnv``.
         env_kwargs: passed to ``suite.make_env``.
     """
-    factory = suite.env_factory(task, **env_kwargs)
-    batched = (ParallelEnv if parallel else SerialEnv)(num_envs, factory)
+    if suite.vectorized and not parallel:
+        batched = suite.make_env(task, num_envs=num_envs, **env_kwargs)
+    else:
+        batched = (ParallelEnv if parallel else SerialEnv)(num_envs, suite.env_factory(task, **env_kwargs))
     env = TransformedEnv(batched, TargetReturn(float(target_return), mode="reduce",
                                                out_keys=["return_to_go"]))
     env.set_seed(seed)

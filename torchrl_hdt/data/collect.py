@@ -10,11 +10,13 @@ noise (``action = clip(expert + N(0, noise^2), -1, 1)``, the executed action is 
 task (train and test), ``--demos`` noise-free demonstrations. The layout is described in
 :mod:`torchrl_hdt.data.dataset`.
 
-* Episodes are ``env.rollout(T, policy, break_when_any_done=False)`` of one env per task, reseeded
-  before every episode with a seed derived from ``(seed, task_id, part, episode index)``: a task's
-  data does not depend on which worker collects it, in which order, or on earlier interruptions.
-  (A ``SerialEnv`` of 10 envs was measured only ~20% faster on PointMaze and would tie the episodes'
-  seeds to the batch layout, so there is no env batching; parallelism is over tasks.)
+* Episodes are ``env.rollout(T, policy, break_when_any_done=False)`` of a batch of up to
+  ``BATCH`` envs of the task stepped as one (``suite.make_env(task, num_envs=n)``, gymnasium's
+  ``SyncVectorEnv``: one TorchRL step per batch), every env seeded for its episode with a seed
+  derived from ``(seed, task_id, part, episode index)``, and its action noise drawn from its own
+  generator: a task's data does not depend on which worker collects it, in which order, or on
+  earlier interruptions. (A TorchRL ``SerialEnv`` of 10 envs was measured only ~20% faster than one
+  env on PointMaze; the vector env removes TorchRL's per-env step overhead.)
 * ``--workers W`` runs tasks in ``W`` spawned processes (``concurrent.futures``, so a crashed worker
   is an error, not a hang); each worker writes whole task parts atomically. A script calling
   ``collect(..., workers=W > 1)`` must guard it with ``if __name__ == "__main__":`` (spawn
@@ -58,7 +60,7 @@ from tqdm.auto import tqdm
 
 from torchrl_hdt.data.dataset import (FORMAT_VERSION, PARTS, ExpertDataset, compute_stats,
                                       episode_layout, write_json, write_task)
-from torchrl_hdt.envs.suite import Suite, Task, get_suite
+from torchrl_hdt.envs.suite import Suite, Task, get_suite, seed_episodes
 
 __all__ = ["collect", "episode_seeds", "NoisyPolicy", "main"]
 
@@ -82,29 +84,36 @@ class NoisyPolicy:
     """Wraps an expert: ``action = clip(expert(td)["action"] + noise * N(0, 1), -1, 1)``.
 
     Written by hand rather than TorchRL's ``AdditiveGaussianModule`` because the noise must come from
-    a per-episode seeded generator (reproducible, worker-independent) and needs no annealing.
+    per-episode seeded generators (reproducible, worker-independent) and needs no annealing.
 
     Args:
         expert: callable writing ``"action"`` into the tensordict it is given.
         noise: standard deviation of the Gaussian action noise (0: the expert itself).
-        seed: seed of the noise generator.
+        seed: seed of the noise generator; a list of seeds for a batch of envs (one generator each).
 
     Examples:
         >>> from tensordict import TensorDict
         >>> policy = NoisyPolicy(lambda td: td.set("action", torch.zeros(2)), noise=10.0, seed=0)
         >>> policy(TensorDict())["action"].abs().tolist()
         [1.0, 1.0]
+        >>> batched = NoisyPolicy(lambda td: td.set("action", torch.zeros(3, 2)), noise=0.1, seed=[0, 1, 0])
+        >>> a = batched(TensorDict(batch_size=[3]))["action"]
+        >>> bool((a[0] == a[2]).all()), bool((a[0] == a[1]).all())
+        (True, False)
     """
 
-    def __init__(self, expert: Callable, noise: float, seed: int):
+    def __init__(self, expert: Callable, noise: float, seed: int | Sequence[int]):
         self.expert, self.noise = expert, noise
-        self.generator = torch.Generator().manual_seed(seed)
+        seeds = [seed] if isinstance(seed, int) else list(seed)
+        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
         td = self.expert(td)
         if self.noise > 0:
             action = td.get("action")
-            eps = torch.randn(action.shape, generator=self.generator, dtype=action.dtype)
+            per_env = action.shape[-1:]
+            eps = torch.stack([torch.randn(per_env, generator=g, dtype=action.dtype)
+                               for g in self.generators]).reshape(action.shape)
             td.set("action", (action + self.noise * eps).clamp(-1.0, 1.0))
         return td
 
@@ -123,18 +132,27 @@ def _init_worker(progress_queue) -> None:
 _ROLLOUT_KEYS = ("observation", "action", ("next", "reward"), ("next", "success"), ("next", "done"))
 
 
+#: most episodes of one task stepped together
+BATCH = 10
+
+
 def _collect_part(suite: Suite, task: Task, part: str, n: int, noise: float, seed: int,
                   length: int) -> TensorDictBase:
-    env = suite.make_env(task)  # a fresh env per part: the part depends on its seeds only
-    rollouts = []
-    for index in range(n):
-        env_seed, noise_seed = episode_seeds(seed, task.task_id, part, index)
-        env.set_seed(env_seed)
-        policy = NoisyPolicy(suite.make_expert(task), noise if part == "episodes" else 0.0, noise_seed)
-        rollouts.append(env.rollout(length, policy, break_when_any_done=False).select(*_ROLLOUT_KEYS))
-        _progress(1)
+    rollouts, env = [], None
+    batch = BATCH if suite.vectorized else 1
+    for first in range(0, n, batch):
+        index = range(first, min(n, first + batch))
+        if env is None or (suite.vectorized and env.batch_size[0] != len(index)):
+            env = suite.make_env(task, num_envs=len(index)) if suite.vectorized else suite.make_env(task)
+        seeds = [episode_seeds(seed, task.task_id, part, i) for i in index]
+        seed_episodes(env, [env_seed for env_seed, _ in seeds])
+        policy = NoisyPolicy(suite.make_expert(task), noise if part == "episodes" else 0.0,
+                             [noise_seed for _, noise_seed in seeds])
+        rollout = env.rollout(length, policy, break_when_any_done=False).select(*_ROLLOUT_KEYS)
+        rollouts.append(rollout if suite.vectorized else rollout.unsqueeze(0))
+        _progress(len(index))
     env.close()
-    return episode_layout(torch.stack(rollouts))
+    return episode_layout(torch.cat(rollouts))
 
 
 def _collect_task(job: dict) -> int:

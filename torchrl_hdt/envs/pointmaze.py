@@ -22,6 +22,7 @@ controller, which is the same idea (waypoints from a grid search, then a PD cont
 """
 from __future__ import annotations
 
+import functools
 from collections import deque
 from typing import Any, Sequence
 
@@ -32,10 +33,9 @@ import torch
 from gymnasium_robotics.envs.maze.maps import MEDIUM_MAZE
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.data import Categorical
-from torchrl.envs import GymWrapper, StepCounter, TransformedEnv, default_info_dict_reader
+from torchrl.envs import TransformedEnv
 
-from torchrl_hdt.envs.suite import Suite, Task, register_suite
+from torchrl_hdt.envs.suite import Suite, Task, register_suite, wrap_gym
 
 __all__ = ["PointMazeSuite", "PointMazeExpert", "PointMazeTaskWrapper", "cell_to_xy", "TRAIN_TASKS",
            "TEST_TASKS"]
@@ -224,6 +224,7 @@ class PointMazeSuite(Suite):
 
     name = "pointmaze"
     act_dim = 2
+    vectorized = True
 
     def __init__(self, goal_observable: bool = True, max_episode_steps: int = 300):
         self.goal_observable = goal_observable
@@ -249,7 +250,7 @@ class PointMazeSuite(Suite):
                                  "the medium maze")
         return cells
 
-    def make_env(self, task: int | str | Task, seed: int | None = None,
+    def make_env(self, task: int | str | Task, seed: int | None = None, num_envs: int | None = None,
                  max_episode_steps: int | None = None, goal_observable: bool | None = None,
                  **kwargs: Any) -> TransformedEnv:
         """A TorchRL env of one task (see the module docstring for its keys).
@@ -257,6 +258,8 @@ class PointMazeSuite(Suite):
         Args:
             task: task id, name or :class:`Task`.
             seed: seeds the env (start / goal noise) when given.
+            num_envs: a batch of that many envs of the task as one env (see
+                :func:`~torchrl_hdt.envs.suite.wrap_gym`).
             max_episode_steps: episode length, defaults to the suite's.
             goal_observable: overrides the suite's choice for this env.
             **kwargs: forwarded to ``GymWrapper`` (e.g. ``device``).
@@ -264,15 +267,8 @@ class PointMazeSuite(Suite):
         start, goal = self._cells(task)
         steps = self.max_episode_steps if max_episode_steps is None else max_episode_steps
         observable = self.goal_observable if goal_observable is None else goal_observable
-        gym_env = gym.make("PointMaze_Medium-v3", continuing_task=True, reset_target=False,
-                           max_episode_steps=steps)
-        env = GymWrapper(PointMazeTaskWrapper(gym_env, start, goal, observable), **kwargs)
-        env.set_info_dict_reader(default_info_dict_reader(
-            ["success"], spec={"success": Categorical(2, shape=(1,), dtype=torch.bool)}))
-        env = TransformedEnv(env, StepCounter(max_steps=steps))
-        if seed is not None:
-            env.set_seed(seed)
-        return env
+        factory = functools.partial(_make_gym, start, goal, observable, steps)
+        return wrap_gym(factory, steps, num_envs, seed, **kwargs)
 
     def make_expert(self, task: int | str | Task) -> PointMazeExpert:
         """The waypoint expert (the same for every task: it reads the goal from
@@ -294,6 +290,11 @@ class PointMazeSuite(Suite):
         if reward.ndim >= 2 and reward.shape[-1] == 1:
             reward = reward.squeeze(-1)
         return reward.sum(-1) > 5
+
+
+def _make_gym(start, goal, observable: bool, steps: int) -> gym.Env:
+    env = gym.make("PointMaze_Medium-v3", continuing_task=True, reset_target=False, max_episode_steps=steps)
+    return PointMazeTaskWrapper(env, start, goal, observable)
 
 
 register_suite("pointmaze", PointMazeSuite)

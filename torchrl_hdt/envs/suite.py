@@ -15,6 +15,12 @@ Every env a suite makes is a TorchRL ``EnvBase`` whose tensordicts carry (per st
 * ``"step_count"``: int64 ``[1]``, the timestep (TorchRL's ``StepCounter``), episodes are truncated
   at ``max_episode_steps``.
 
+``make_env(task, num_envs=N)`` gives a batch of ``N`` envs of the task stepped as ONE TorchRL env
+(batch size ``[N]``) over gymnasium's ``SyncVectorEnv``: one TorchRL step per batch instead of one
+per env, which is most of the cost of a step (:func:`wrap_gym` builds both kinds; a suite whose
+envs are gymnasium envs only writes the gymnasium factory). Episodes of a batch run in lockstep:
+every env is reset together (there is no partial reset).
+
 An expert (from :meth:`Suite.make_expert`) is a callable ``TensorDictBase -> TensorDictBase`` that
 reads ``"expert_observation"`` (batched or not) and writes ``"action"`` in ``[-1, 1]``, so it plugs
 into a ``Collector`` like any policy.
@@ -26,9 +32,13 @@ import functools
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+import gymnasium as gym
 import torch
+from torchrl.data import Categorical
+from torchrl.envs import GymWrapper, StepCounter, TransformedEnv, default_info_dict_reader
 
-__all__ = ["Task", "Suite", "register_suite", "get_suite", "available_suites"]
+__all__ = ["Task", "Suite", "register_suite", "get_suite", "available_suites", "wrap_gym",
+           "seed_episodes"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +63,9 @@ class Suite(abc.ABC):
 
     #: registry name, e.g. ``"pointmaze"``
     name: str = ""
+    #: whether ``make_env(task, num_envs=N)`` gives a batch ``[N]`` that :func:`seed_episodes` seeds
+    #: env by env (suites built on :func:`wrap_gym`); otherwise batches are TorchRL ``SerialEnv`` s
+    vectorized: bool = False
     obs_dim: int
     act_dim: int
     max_episode_steps: int
@@ -79,8 +92,10 @@ class Suite(abc.ABC):
         raise ValueError(f"unknown task {key!r} in suite {self.name!r} (tasks: {names}, ...)")
 
     @abc.abstractmethod
-    def make_env(self, task: int | str | Task, seed: int | None = None, **kwargs: Any):
-        """A TorchRL env for ``task`` with the keys described in this module's docstring."""
+    def make_env(self, task: int | str | Task, seed: int | None = None, num_envs: int | None = None,
+                 **kwargs: Any):
+        """A TorchRL env for ``task`` with the keys described in this module's docstring; with
+        ``num_envs``, a batch ``[num_envs]`` of them (see :func:`wrap_gym`)."""
 
     def env_factory(self, task: int | str | Task, seed: int | None = None, **kwargs: Any) -> Callable:
         """A picklable zero-argument callable making the env, for ``ParallelEnv`` / ``Collector``.
@@ -136,6 +151,52 @@ def get_suite(name: str, **kwargs: Any) -> Suite:
     if name not in _REGISTRY:
         raise ValueError(f"unknown suite {name!r}; available: {', '.join(available_suites())}")
     return _REGISTRY[name](**kwargs)
+
+
+def wrap_gym(make_gym_env: Callable[[], gym.Env], max_episode_steps: int, num_envs: int | None = None,
+             seed: int | None = None, info_keys: tuple[str, ...] = ("success",),
+             **wrapper_kwargs: Any) -> TransformedEnv:
+    """A gymnasium env factory as a TorchRL env: ``GymWrapper`` + boolean info entries (e.g.
+    ``("next", "success")``) + ``StepCounter(max_episode_steps)``.
+
+    Args:
+        make_gym_env: zero-argument factory of one gymnasium env (already truncating at
+            ``max_episode_steps`` and casting its info values, see DESIGN.md).
+        max_episode_steps: episode length.
+        num_envs: ``None`` for one env (batch ``[]``), else a ``SyncVectorEnv`` of that many
+            (batch ``[num_envs]``, autoreset disabled: TorchRL resets the whole batch).
+        seed: seeds the env (env ``i`` of a batch gets ``seed + i``).
+        info_keys: boolean info entries read into the tensordict, shape ``[1]`` per env.
+        wrapper_kwargs: passed to ``GymWrapper`` (e.g. ``device``).
+    """
+    if num_envs is None:
+        gym_env, shape = make_gym_env(), (1,)
+    else:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        gym_env = gym.vector.SyncVectorEnv([make_gym_env] * num_envs,
+                                           autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+        shape = (num_envs, 1)
+    env = GymWrapper(gym_env, **wrapper_kwargs)
+    env.set_info_dict_reader(default_info_dict_reader(
+        list(info_keys), spec={k: Categorical(2, shape=shape, dtype=torch.bool) for k in info_keys}))
+    env = TransformedEnv(env, StepCounter(max_steps=max_episode_steps))
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+def seed_episodes(env: TransformedEnv, seeds: list[int]) -> None:
+    """Seeds every env of a batch from :func:`wrap_gym` with its own seed (what ``env.set_seed``
+    does with ``seed + i``), so the next episodes depend on these seeds only."""
+    gym_env = getattr(env.base_env, "_env", None)
+    if isinstance(gym_env, gym.vector.VectorEnv):
+        if len(seeds) != gym_env.num_envs:
+            raise ValueError(f"{len(seeds)} seeds for {gym_env.num_envs} envs")
+        gym_env.reset(seed=[int(s) for s in seeds])
+    else:
+        (seed,) = seeds
+        env.set_seed(int(seed))
 
 
 def _load_builtin() -> None:

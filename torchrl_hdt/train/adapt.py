@@ -125,7 +125,7 @@ def meta_il(adaptation: Adaptation, demo: TensorDictBase, cfg: PipelineConfig, d
 
 def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, cfg: PipelineConfig,
              directory: str | Path, seed: int = 0, logger=None, progress: bool = True,
-             name: str = "meta_lfo") -> dict:
+             name: str = "meta_lfo", env=None) -> dict:
     """Algorithm 2: online adaptation from a demonstration without actions.
 
     Every iteration collects ``lfo_episodes_per_iteration`` whole episodes with TorchRL's
@@ -139,6 +139,8 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         demo: the demonstration ``[H]``; it must have NO ``"action"`` entry.
         cfg: the ``lfo_*`` and ``eps`` settings.
         directory: checkpoint directory (``<directory>/<name>.pt``).
+        env: an existing batch of ``lfo_episodes_per_iteration`` envs of ``task`` conditioned on
+            the demo's return (:func:`~torchrl_hdt.collectors.make_rollout_env`) to reuse.
 
     Returns:
         the stage result; its ``history`` has, per iteration, the ε-greedy episodes' success rate,
@@ -149,7 +151,10 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     demo = demo_without_actions(demo)
     target_return = float(demo["return_to_go"][0])
     n_envs, horizon = cfg.lfo_episodes_per_iteration, suite.max_episode_steps
-    env = make_rollout_env(suite, task, n_envs, target_return, seed=seed)
+    if env is None:
+        env = make_rollout_env(suite, task, n_envs, target_return, seed=seed)
+    elif env.batch_size.numel() != n_envs:
+        raise ValueError(f"env has batch {tuple(env.batch_size)}, expected {n_envs} envs")
     low, high = env.action_spec.space.low, env.action_spec.space.high
     explore = EpsilonGreedy(cfg.eps, low[0] if low.dim() > 1 else low, high[0] if high.dim() > 1 else high)
     policy = RolloutContext(adaptation.actor, cfg.context, suite.obs_dim, suite.act_dim,
@@ -182,4 +187,4 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     try:
         return Stage(name, directory, cfg.lfo_iterations, cfg.checkpoint_interval, logger, progress).run(state, step)
     finally:
-        collector.shutdown()
+        collector.shutdown(close_env=False)

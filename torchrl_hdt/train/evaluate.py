@@ -27,7 +27,8 @@ def evaluate(suite: Suite, task, actor, target_return: float, episodes: int = 10
         suite, task: what to run.
         actor: e.g. ``make_dt_actor(dt_with_adapters)``.
         target_return: the return-to-go the DT is conditioned on at the first step.
-        episodes: number of episodes (one env each).
+        episodes: number of episodes (one env each); ignored when ``env`` is given (its batch
+            size is the number of episodes).
         seed: env seed.
         context: K.
         env: an existing batch of ``episodes`` envs of ``task`` (from
