@@ -19,7 +19,7 @@ setup(
         "matplotlib>=3.7",
     ],
     extras_require={
-        "test": ["pytest>=7", "pytest-timeout>=2"],
+        "test": ["pytest>=7", "pytest-timeout>=2", "hydra-core>=1.3"],
         "bench": ["transformers>=4.40"],
         "hydra": ["hydra-core>=1.3", "omegaconf>=2.3"],
     },

@@ -59,3 +59,16 @@ def test_spec_has_hydra_target():
     kwargs = {k: v for k, v in spec.__dict__.items() if k != "_target_"}
     dt = build_backbone(obs_dim=6, act_dim=2, **kwargs)  # what hydra.utils.instantiate would call
     assert dt.n_layers == spec.n_layers
+
+
+def test_hydra_instantiates_a_spec_from_yaml():
+    pytest.importorskip("hydra")
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    register_backbone("tiny", TinyBackbone)
+    yaml = OmegaConf.to_yaml(OmegaConf.structured(BackboneSpec(embed_dim=32)))
+    swapped = OmegaConf.create(yaml.replace("name: decision_transformer", "name: tiny"))
+    assert type(instantiate(OmegaConf.create(yaml), obs_dim=6, act_dim=2)).__name__ == "DecisionTransformer"
+    backbone = instantiate(swapped, obs_dim=6, act_dim=2)
+    assert isinstance(backbone, TinyBackbone) and backbone.hidden_dim == 32
