@@ -1,0 +1,146 @@
+"""How good are a suite's scripted experts? Per-task success rate, return and success steps.
+
+Works for any :class:`~torchrl_hdt.envs.suite.Suite`: it only uses ``make_env``, ``make_expert``,
+``env.rollout`` and ``episode_success``.
+
+Run as a script to print a markdown table (``--processes`` spreads the tasks over CPU cores)::
+
+    python -m torchrl_hdt.envs.report --suite metaworld-ml45 --episodes 5 --noise 0.0 --processes 2
+
+Examples:
+    >>> from torchrl_hdt.envs.suite import get_suite
+    >>> from torchrl_hdt.envs.report import expert_report
+    >>> suite = get_suite("metaworld-ml1", task_name="reach-v3")
+    >>> report = expert_report(suite, episodes=2, tasks=["reach-v3"])
+    >>> report["reach-v3"]["success_rate"]
+    1.0
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import functools
+import multiprocessing
+from typing import Callable, Sequence
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_hdt.envs.suite import Suite, Task, get_suite
+
+__all__ = ["expert_report", "noisy_policy", "report_markdown"]
+
+
+def noisy_policy(policy: Callable, std: float, generator: torch.Generator | None = None) -> Callable:
+    """Wraps a TensorDict policy: adds Gaussian noise of std ``std`` to ``"action"``, clips to [-1, 1].
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> policy = noisy_policy(lambda td: td.set("action", torch.zeros(4)), std=10.0)
+        >>> policy(TensorDict())["action"].abs().max() <= 1
+        tensor(True)
+    """
+
+    def act(tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = policy(tensordict)
+        action = tensordict.get("action")
+        noise = torch.randn(action.shape, generator=generator, dtype=action.dtype) * std
+        return tensordict.set("action", (action + noise.to(action.device)).clamp(-1.0, 1.0))
+
+    return act
+
+
+def _task_report(suite: Suite, task: Task, episodes: int, noise: float, seed: int) -> dict:
+    env = suite.make_env(task, seed=seed)
+    policy = suite.make_expert(task)
+    if noise > 0:
+        policy = noisy_policy(policy, noise, torch.Generator().manual_seed(seed))
+    rewards, successes = [], []
+    for _ in range(episodes):
+        td = env.rollout(suite.max_episode_steps, policy)
+        rewards.append(td["next", "reward"].reshape(-1))
+        successes.append(td["next", "success"].reshape(-1))
+    env.close()
+    reward, success = torch.stack(rewards), torch.stack(successes)
+    return {
+        "split": task.split,
+        "success_rate": suite.episode_success(reward, success).float().mean().item(),
+        "mean_return": reward.sum(-1).mean().item(),
+        "mean_success_steps": success.sum(-1).float().mean().item(),
+    }
+
+
+def expert_report(suite: Suite, episodes: int = 5, noise: float = 0.0, seed: int = 0,
+                  tasks: Sequence[int | str | Task] | None = None, processes: int = 1) -> dict:
+    """Rolls out the expert of every task and scores it with the suite's criterion.
+
+    Each task gets ``suite.make_env(task, seed=seed)`` (so a new goal variation per episode where the
+    suite draws them) and ``episodes`` full episodes of ``suite.max_episode_steps`` steps.
+
+    Args:
+        suite: any suite.
+        episodes: episodes per task.
+        noise: std of the Gaussian noise added to the expert's action (then clipped to [-1, 1]).
+        seed: seed of the envs and of the noise.
+        tasks: tasks to evaluate (ids, names or :class:`Task`), default all.
+        processes: worker processes (tasks are spread over them).
+
+    Returns:
+        ``{task_name: {"split", "success_rate", "mean_return", "mean_success_steps"}}`` in task order.
+    """
+    tasks = [suite.task(t) for t in (suite.tasks if tasks is None else tasks)]
+    work = functools.partial(_task_report, suite, episodes=episodes, noise=noise, seed=seed)
+    if processes > 1:
+        with multiprocessing.get_context("spawn").Pool(processes) as pool:
+            results = pool.map(work, tasks, chunksize=1)
+    else:
+        results = [work(t) for t in tasks]
+    return {t.name: r for t, r in zip(tasks, results)}
+
+
+def report_markdown(reports: dict[str, dict]) -> str:
+    """A markdown table of one or more :func:`expert_report` results, keyed by a column label.
+
+    Examples:
+        >>> r = {"reach-v3": {"split": "train", "success_rate": 1.0, "mean_return": 1500.0,
+        ...                   "mean_success_steps": 180.0}}
+        >>> print(report_markdown({"σ=0": r}))
+        | task | split | σ=0 success | σ=0 return | σ=0 success steps |
+        |---|---|---|---|---|
+        | reach-v3 | train | 1.00 | 1500 | 180.0 |
+        | **mean** | | **1.00** | | |
+    """
+    labels = list(reports)
+    head = "| task | split | " + " | ".join(f"{c} success | {c} return | {c} success steps" for c in labels)
+    lines = [head + " |", "|---|---|" + "---|" * (3 * len(labels))]
+    first = reports[labels[0]]
+    for name in first:
+        cells = [f"{reports[c][name]['success_rate']:.2f} | {reports[c][name]['mean_return']:.0f} | "
+                 f"{reports[c][name]['mean_success_steps']:.1f}" for c in labels]
+        lines.append(f"| {name} | {first[name]['split']} | " + " | ".join(cells) + " |")
+    means = [sum(r["success_rate"] for r in reports[c].values()) / len(reports[c]) for c in labels]
+    lines.append("| **mean** | | " + " | ".join(f"**{m:.2f}** | |" for m in means) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--suite", default="metaworld-ml45", help="registered suite name")
+    parser.add_argument("--episodes", type=int, default=5, help="episodes per task")
+    parser.add_argument("--noise", type=float, nargs="+", default=[0.0], help="action-noise stds, one column each")
+    parser.add_argument("--seed", type=int, default=0, help="env and noise seed")
+    parser.add_argument("--processes", type=int, default=1, help="worker processes")
+    parser.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
+    parser.add_argument("--option", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="suite constructor arguments, e.g. patched_experts=False")
+    args = parser.parse_args(argv)
+    options = {k: ast.literal_eval(v) for k, v in (o.split("=", 1) for o in args.option)}
+    suite = get_suite(args.suite, **options)
+    reports = {f"σ={s:g}": expert_report(suite, args.episodes, s, args.seed, args.tasks, args.processes)
+               for s in args.noise}
+    print(report_markdown(reports))
+
+
+if __name__ == "__main__":
+    main()
