@@ -13,7 +13,7 @@ from torchrl.envs import SerialEnv
 
 from torchrl_hdt.envs.metaworld import MetaWorldSuite, _load_benchmark
 from torchrl_hdt.envs.report import expert_report
-from torchrl_hdt.envs.suite import get_suite
+from torchrl_hdt.envs.suite import get_suite, seed_episodes
 
 ML45_TEST = ["bin-picking-v3", "box-close-v3", "hand-insert-v3", "door-lock-v3", "door-unlock-v3"]
 
@@ -145,6 +145,18 @@ def test_serial_env_and_collector(suite):
     batches = list(collector)
     collector.shutdown()
     assert len(batches) == 2 and batches[0]["expert_observation"].shape == (20, 39)
+
+
+def test_vectorized_batch(suite):
+    env = suite.make_env("push-v3", seed=0, num_envs=3)
+    td = env.rollout(100, suite.make_expert("push-v3"))
+    assert td.shape == (3, 50) and td["next", "success"].shape == (3, 50, 1)
+    assert (td["observation"][..., 36:39] == 0).all()
+    goals = td["expert_observation"][:, 0, 36:39]
+    assert len(torch.unique(goals, dim=0)) == 3  # env i is seeded with seed + i
+    seed_episodes(env, [5, 5, 5])
+    goals = env.reset()["expert_observation"][:, 36:39]
+    assert len(torch.unique(goals, dim=0)) == 1
 
 
 def test_suite_pickles(suite):

@@ -37,10 +37,9 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.data import Unbounded
-from torchrl.envs import GymWrapper, StepCounter, TransformedEnv, default_info_dict_reader
+from torchrl.envs import TransformedEnv
 
-from torchrl_hdt.envs.suite import Suite, Task, register_suite
+from torchrl_hdt.envs.suite import Suite, Task, register_suite, wrap_gym
 
 __all__ = ["MetaWorldSuite", "MetaWorldExpert"]
 
@@ -92,16 +91,17 @@ def _goal_observable(task) -> Any:
 class _MetaWorldGym(gymnasium.Env):
     """One metaworld env as a gymnasium env with a ``{"observation", "expert_observation"}`` dict
     observation, float32 arrays, numpy infos (``"success"`` a bool ``[1]``) and a new goal variation
-    drawn from ``variations`` at each reset (unless ``variation`` pins one)."""
+    drawn from ``variations`` at each reset (unless ``variation`` pins one) with the generator that
+    ``reset(seed=...)`` seeds."""
 
     def __init__(self, env_cls: type, variations: list, variation: int | None, max_episode_steps: int,
-                 reward_function_version: str, seed: int | None):
+                 reward_function_version: str):
         self.env = env_cls(reward_function_version=reward_function_version)
         # metaworld truncates by itself at max_path_length (500 by default) and never terminates
         self.env.max_path_length = max_episode_steps
         self.variations = [_goal_observable(t) for t in variations]
         self.variation = variation
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng()
         box = gymnasium.spaces.Box(-np.inf, np.inf, (39,), np.float32)
         self.observation_space = gymnasium.spaces.Dict({"observation": box, "expert_observation": box})
         self.action_space = self.env.action_space
@@ -241,6 +241,7 @@ class MetaWorldSuite(Suite):
 
     obs_dim = 39
     act_dim = 4
+    vectorized = True
 
     def __init__(self, benchmark: str = "ML45", task_name: str | None = None, seed: int = 0,
                  max_episode_steps: int = 200, reward_function_version: str = "v2",
@@ -282,33 +283,35 @@ class MetaWorldSuite(Suite):
         pool = bench.train_tasks if task.split == "train" else bench.test_tasks
         return [t for t in pool if t.env_name == task.params["env_name"]]
 
-    def make_env(self, task: int | str | Task, seed: int | None = None, variation: int | None = None,
-                 max_episode_steps: int | None = None) -> TransformedEnv:
+    def make_env(self, task: int | str | Task, seed: int | None = None, num_envs: int | None = None,
+                 variation: int | None = None, max_episode_steps: int | None = None,
+                 **kwargs: Any) -> TransformedEnv:
         """A TorchRL env of ``task`` (see the module docstring of :mod:`torchrl_hdt.envs.suite`).
 
         Args:
             task: task id, name or :class:`Task`.
-            seed: seeds the draw of goal variations (``None``: unseeded).
+            seed: seeds the draw of goal variations (env ``i`` of a batch: ``seed + i``); ``None``:
+                unseeded.
+            num_envs: a batch of that many envs of the task as one env (see
+                :func:`~torchrl_hdt.envs.suite.wrap_gym`).
             variation: index of the goal variation to use at every reset (see :meth:`variations`);
                 ``None`` draws a new one at every reset.
             max_episode_steps: episode length, defaults to the suite's.
+            **kwargs: forwarded to ``GymWrapper`` (e.g. ``device``).
 
         Raises:
             ValueError: for an unknown task or an out-of-range variation.
         """
         task = self.task(task)
-        env_name = task.params["env_name"]
         variations = self.variations(task)
         if variation is not None and not 0 <= variation < len(variations):
             raise ValueError(f"variation must be in [0, {len(variations)}), got {variation}")
         bench = self._benchmark()
         classes = bench.train_classes if task.split == "train" else bench.test_classes
-        env = GymWrapper(_MetaWorldGym(classes[env_name], variations, variation,
-                                       max_episode_steps or self.max_episode_steps,
-                                       self.reward_function_version, seed))
-        env.set_info_dict_reader(default_info_dict_reader(
-            ["success"], spec={"success": Unbounded((1,), dtype=torch.bool)}))
-        return TransformedEnv(env, StepCounter())
+        steps = max_episode_steps or self.max_episode_steps
+        factory = functools.partial(_MetaWorldGym, classes[task.params["env_name"]], variations, variation,
+                                    steps, self.reward_function_version)
+        return wrap_gym(factory, steps, num_envs, seed, **kwargs)
 
     def make_expert(self, task: int | str | Task) -> MetaWorldExpert:
         """Metaworld's scripted policy of ``task``; see :class:`MetaWorldExpert`."""
