@@ -55,3 +55,22 @@ def test_buffer_windows_and_capacity():
     assert (w["observation"][pad] == 0).all() and (w["timestep"][w["mask"]] >= 0).all()
     with pytest.raises(ValueError, match="whole episodes"):
         buffer.extend(episodes(2, t=5))
+
+
+def test_explored_steps_are_context_but_not_targets():
+    buffer = OnlineEpisodeBuffer(capacity=4, episode_length=6)
+    eps = episodes(2)
+    eps["explored"] = torch.zeros(2, 6, 1, dtype=torch.bool)
+    eps["explored"][:, 2] = True
+    buffer.extend(eps)
+    w = buffer.sample_windows(200, 6, torch.Generator().manual_seed(0))
+    assert "explored" not in w.keys()
+    explored_step = w["mask"] & (w["timestep"] == 2)
+    assert explored_step.any() and not (w["target_mask"] & explored_step).any()
+    assert torch.equal(w["target_mask"] | explored_step, w["mask"])
+
+
+def test_epsilon_greedy_marks_explored_steps():
+    td = EpsilonGreedy(0.5, seed=1)(TensorDict(action=torch.full((100, 2), 0.25), batch_size=[100]))
+    changed = (td["action"] != 0.25).any(-1)
+    assert torch.equal(td["explored"].squeeze(-1), changed)

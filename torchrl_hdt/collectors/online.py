@@ -30,18 +30,20 @@ __all__ = ["EpsilonGreedy", "make_rollout_env", "make_collector", "OnlineEpisode
            "EPISODE_KEYS"]
 
 #: what an online episode keeps (everything the DT and the success bookkeeping read)
-EPISODE_KEYS = ("observation", "action", "return_to_go", ("next", "reward"), ("next", "success"),
-                ("next", "done"), ("next", "truncated"), ("next", "terminated"))
+EPISODE_KEYS = ("observation", "action", "return_to_go", "explored", ("next", "reward"),
+                ("next", "success"), ("next", "done"), ("next", "truncated"), ("next", "terminated"))
 
 
 class EpsilonGreedy(TensorDictModuleBase):
     """Replaces ``"action"`` by a uniform random action in ``[low, high]`` with probability ``eps``
-    (independently for every env of the batch).
+    (independently for every env of the batch), and writes which steps explored (``"explored"``,
+    bool ``[..., 1]``) so that training can leave random actions out of the imitation targets.
 
     Args:
         eps: exploration rate ε (paper: 0.2).
         low, high: action bounds (scalars or tensors).
         action_key: where the action is.
+        explored_key: where the exploration flags go.
         seed: seeds the module's own generator (see :meth:`set_seed`).
 
     Examples:
@@ -53,13 +55,15 @@ class EpsilonGreedy(TensorDictModuleBase):
         (True, True)
     """
 
-    def __init__(self, eps: float, low=-1.0, high=1.0, action_key: str = "action", seed: int = 0):
+    def __init__(self, eps: float, low=-1.0, high=1.0, action_key: str = "action",
+                 explored_key: str = "explored", seed: int = 0):
         super().__init__()
         if not 0.0 <= eps <= 1.0:
             raise ValueError(f"eps must be in [0, 1], got {eps}")
-        self.eps, self.action_key = eps, action_key
+        self.eps, self.action_key, self.explored_key = eps, action_key, explored_key
         self.low, self.high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
-        self.in_keys = self.out_keys = [action_key]
+        self.in_keys = [action_key]
+        self.out_keys = [action_key, explored_key]
         self.generator = torch.Generator()
         self.set_seed(seed)
 
@@ -68,12 +72,14 @@ class EpsilonGreedy(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(self.action_key)
-        if self.eps == 0.0:
-            return tensordict
         batch = action.shape[:-1]
-        explore = torch.rand(batch, generator=self.generator) < self.eps
-        random = self.low + (self.high - self.low) * torch.rand(action.shape, generator=self.generator)
-        tensordict.set(self.action_key, torch.where(explore.unsqueeze(-1), random.to(action), action))
+        if self.eps == 0.0:
+            explore = torch.zeros(batch, dtype=torch.bool)
+        else:
+            explore = torch.rand(batch, generator=self.generator) < self.eps
+            random = self.low + (self.high - self.low) * torch.rand(action.shape, generator=self.generator)
+            tensordict.set(self.action_key, torch.where(explore.unsqueeze(-1), random.to(action), action))
+        tensordict.set(self.explored_key, explore.unsqueeze(-1).to(action.device))
         return tensordict
 
 
@@ -159,14 +165,24 @@ class OnlineEpisodeBuffer:
 
     def sample_windows(self, batch_size: int, context: int,
                        generator: torch.Generator | None = None) -> TensorDict:
-        """``batch_size`` left-padded windows of ``context`` steps, uniform over stored steps."""
+        """``batch_size`` left-padded windows of ``context`` steps, uniform over stored steps.
+
+        Besides the DT's inputs, windows carry ``"target_mask"``: valid steps whose action came from
+        the policy (not from ε-greedy exploration). Random actions stay in the context (they were
+        executed) but imitating them would pull the policy's actions towards the mean of the
+        uniform distribution, ε of the way every update (measured: returns then fall from
+        iteration to iteration).
+        """
         if len(self) == 0:
             raise RuntimeError("the buffer is empty: collect episodes first")
         episode = torch.randint(len(self), (batch_size,), generator=generator)
         end = torch.randint(self.episode_length, (batch_size,), generator=generator)
-        windows = gather_windows(self.episodes.select("observation", "action", "return_to_go"),
-                                 episode, end, context)
+        keys = [k for k in ("observation", "action", "return_to_go", "explored") if k in self.episodes.keys()]
+        windows = gather_windows(self.episodes.select(*keys), episode, end, context)
         windows.batch_size = windows.batch_size[:1]
+        explored = windows.pop("explored", None)
+        target = windows["mask"] if explored is None else windows["mask"] & ~explored.squeeze(-1)
+        windows.set("target_mask", target)
         return windows
 
     def state_dict(self) -> dict:

@@ -161,8 +161,11 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
                             exploration=explore, autocast=cfg.autocast)
     collector = make_collector(env, policy, horizon)
     buffer = OnlineEpisodeBuffer(cfg.lfo_iterations * n_envs, horizon)
-    learner = Learner(ActionMSELoss(adaptation.actor), adaptation.parameters(), lr=cfg.lfo_lr,
-                      weight_decay=cfg.weight_decay, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
+    loss = ActionMSELoss(adaptation.actor)
+    if not cfg.imitate_exploration:
+        loss.set_keys(mask="target_mask")  # ε-greedy's random actions are context, not targets
+    learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo_lr, weight_decay=cfg.weight_decay,
+                      grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
 
     def step(it: int) -> dict:

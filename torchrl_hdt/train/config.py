@@ -46,6 +46,9 @@ class PipelineConfig:
     lfo_batch_size: int = 16
     lfo_lr: float = 1e-4
     eps: float = 0.2  #: ε-greedy exploration rate
+    #: also regress on the random actions of ε-greedy steps (the paper's literal reading); off: they
+    #: stay in the context but are no targets (see ``OnlineEpisodeBuffer.sample_windows``)
+    imitate_exploration: bool = False
     # evaluation
     eval_episodes: int = 10
     checkpoint_interval: int = 50
@@ -64,7 +67,7 @@ PIPELINE_PRESETS: dict[str, PipelineConfig] = {
         model="hdt-small", episodes_per_task=10, demos_per_task=1, batch_per_task=4,
         lr=1e-3, warmup_steps=50, pretrain_iterations=60, hypernet_iterations=30,
         updates_per_iteration=10, il_iterations=50, lfo_iterations=5, lfo_episodes_per_iteration=10,
-        lfo_updates_per_iteration=20, lfo_batch_size=64, lfo_lr=1e-3, eval_episodes=10,
+        lfo_updates_per_iteration=10, lfo_batch_size=64, lfo_lr=1e-4, eval_episodes=10,
         checkpoint_interval=10),
     # seconds, for tests
     "tiny": PipelineConfig(
