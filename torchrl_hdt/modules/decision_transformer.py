@@ -5,8 +5,8 @@ mask and no hook inside the blocks, all three of which HDT needs. This one is a 
 with tensors in and out:
 
 * tokens ``(R̂_t, s_t, a_t)`` per step, each a linear embedding plus a learned timestep embedding;
-* causal pre-LN blocks: ``scaled_dot_product_attention`` and a GELU MLP, with an ``adapter`` and an
-  ``ia3`` slot each (see :mod:`torchrl_hdt.modules.adapters` for where the adapter sits);
+* causal pre-LN blocks: multi-head attention and a GELU MLP, with an ``adapter`` and an ``ia3``
+  slot each (see :mod:`torchrl_hdt.modules.adapters` for where the adapter sits);
 * a padding mask for left-padded windows (``mask`` False on padding);
 * a tanh action head predicting ``a_t`` from the state token ``s_t``;
 * optional prompt tokens (Prompt-DT) prepended to the context;
@@ -14,7 +14,22 @@ with tensors in and out:
   normalise identically and a checkpoint carries its statistics.
 
 There is no Python-level per-token work: the whole window goes through each block as one batched
-tensor, so ``torch.autocast("cpu", torch.bfloat16)`` runs every matmul on bf16 kernels.
+tensor, so ``torch.autocast("cpu", torch.bfloat16)`` runs every matmul on bf16 kernels (AMX).
+
+Speed choices, each measured on a 2-core CPU (``benchmarks/``, ``BENCHMARKS.md``); none changes
+the function computed, only float rounding and which (equally distributed) dropout masks are drawn:
+
+* the last block computes queries, projections and MLP for the state tokens only (the only
+  outputs read): ~13-18% fewer matmul FLOPs;
+* the attention bias (causal + padding) is built once per forward, not per block;
+* training attention is ``baddbmm`` -> fp32 softmax -> dropout -> ``bmm`` on heads split in one
+  copy (SDPA has no CPU kernel with dropout, and its flash backward was several times slower);
+  inference attention is SDPA;
+* dropout masks come from 16-bit uniform integers (:func:`dropout`), ~8x cheaper than
+  ``bernoulli_``;
+* under autocast, LayerNorm runs on the bf16-cast input and writes bf16;
+* under ``torch.compile``: linear biases are added outside the matmul (fused by inductor) and GELU
+  stays ATen's kernel (inductor's was ~2x slower).
 """
 from __future__ import annotations
 
@@ -27,15 +42,24 @@ from torch.nn import functional as F
 from torchrl_hdt.modules.adapters import adapter_delta, ia3_scale
 from torchrl_hdt.modules.normalization import StateNormalizer
 
-__all__ = ["DecisionTransformer", "DecisionTransformerBlock"]
+__all__ = ["DecisionTransformer", "DecisionTransformerBlock", "attention", "dropout"]
 
 
 class DecisionTransformerBlock(nn.Module):
     """One causal pre-LN block with an adapter slot and an IA3 slot.
 
-    ``forward(x, attn_mask, adapter=None, ia3=None)``: ``adapter`` / ``ia3`` are optional mappings of
-    per-sample weights for this layer (``down [N', d, h]``, ... / ``l_k [N', d]``, ...); when absent,
-    the block's own injected :class:`~torchrl_hdt.modules.Adapter` / ``IA3`` is used, if any.
+    ``forward(x, attn_mask, adapter=None, ia3=None, queries=None)``:
+
+    * ``attn_mask``: ``None`` (causal), a boolean mask ``[N, 1, T, T]`` (True: attend) or an
+      additive float bias ``[N * n_heads | 1, T, T]`` (what :class:`DecisionTransformer` passes:
+      built once per forward, shared by all blocks);
+    * ``adapter`` / ``ia3``: optional mappings of per-sample weights for this layer
+      (``down [N', d, h]``, ... / ``l_k [N', d]``, ...); when absent, the block's own injected
+      :class:`~torchrl_hdt.modules.Adapter` / ``IA3`` is used, if any;
+    * ``queries``: optional slice of the positions whose outputs are wanted (all positions are
+      still attended to); the block then returns ``[N, len(queries), d]`` and spends no work on the
+      other positions' queries, projections and MLP (the DT's last block only needs its state
+      tokens).
     """
 
     def __init__(self, hidden_dim: int, n_heads: int, dropout: float = 0.1, mlp_ratio: int = 4):
@@ -49,28 +73,40 @@ class DecisionTransformerBlock(nn.Module):
         self.ln2 = nn.LayerNorm(hidden_dim)
         self.fc = nn.Linear(hidden_dim, mlp_ratio * hidden_dim)
         self.fc_out = nn.Linear(mlp_ratio * hidden_dim, hidden_dim)
-        self.drop = nn.Dropout(dropout)
+        self.drop = nn.Dropout(dropout)  # kept for its ``p``; see :func:`dropout` for the kernel
         self.adapter: nn.Module | None = None
         self.ia3: nn.Module | None = None
 
     def forward(self, x: torch.Tensor, attn_mask: torch.Tensor | None,
                 adapter: Mapping[str, torch.Tensor] | None = None,
-                ia3: Mapping[str, torch.Tensor] | None = None) -> torch.Tensor:
+                ia3: Mapping[str, torch.Tensor] | None = None,
+                queries: slice | None = None) -> torch.Tensor:
         n, t, d = x.shape
         if ia3 is None and self.ia3 is not None:
             ia3 = self.ia3.as_mapping()
-        q, k, v = self.qkv(self.ln1(x)).split(d, dim=-1)
+        h = _layer_norm(self.ln1, x)
+        w, b = self.qkv.weight, self.qkv.bias
+        if queries is None:
+            qkv = _linear(h, w, b)
+        else:  # the key/value rows of every position, the query rows of the wanted ones only
+            q, qkv = _linear(h[:, queries], w[:d], b[:d]), _linear(h, w[d:], b[d:])
+            x = x[:, queries]
         if ia3 is not None:
-            k, v = ia3_scale(k, ia3["l_k"]), ia3_scale(v, ia3["l_v"])
-        q, k, v = (z.view(n, t, self.n_heads, d // self.n_heads).transpose(1, 2) for z in (q, k, v))
-        a = F.scaled_dot_product_attention(
-            q, k, v, attn_mask=attn_mask, is_causal=attn_mask is None,
-            dropout_p=self.dropout if self.training else 0.0)
-        x = x + self.drop(self.proj(a.transpose(1, 2).reshape(n, t, d)))
-        y = self.fc_out(F.gelu(self.fc(self.ln2(x))))
+            first = 0 if queries is not None else d
+            k, v = qkv[..., first:first + d], qkv[..., first + d:]
+            qkv = torch.cat([qkv[..., :first], ia3_scale(k, ia3["l_k"]), ia3_scale(v, ia3["l_v"])], -1)
+        if queries is None:
+            q3, k3, v3 = _split_heads(qkv, 3, self.n_heads)
+        else:
+            (q3,), (k3, v3) = _split_heads(q, 1, self.n_heads), _split_heads(qkv, 2, self.n_heads)
+        p = self.drop.p if self.training else 0.0
+        a = _merge_heads(_attend(q3, k3, v3, _query_rows(attn_mask, queries, t, q3), p), n)
+        x = x + dropout(_linear(a, self.proj.weight, self.proj.bias), p)
+        y = _linear(_gelu(_linear(_layer_norm(self.ln2, x), self.fc.weight, self.fc.bias)),
+                    self.fc_out.weight, self.fc_out.bias)
         if ia3 is not None:
             y = ia3_scale(y, ia3["l_ff"])
-        y = self.drop(y)
+        y = dropout(y, p)
         if adapter is not None:
             y = y + adapter_delta(y, adapter["down"], adapter["up"], adapter["gamma"], adapter["beta"])
         elif self.adapter is not None:
@@ -177,22 +213,193 @@ class DecisionTransformer(nn.Module):
             if token_mask is None:
                 token_mask = torch.ones(n, 3 * k, dtype=torch.bool, device=tokens.device)
             token_mask = torch.cat([p_mask, token_mask], dim=1)
-        x = self.embed_drop(self.embed_ln(tokens))
-        attn_mask = self._attention_mask(token_mask, x.shape[1])
+        x = dropout(self.embed_ln(tokens), self.embed_drop.p if self.training else 0.0)
+        attn_mask = self._attention_bias(token_mask, x, self.blocks[0].n_heads) \
+            if len(self.blocks) else None
+        states = slice(n_prompt + 1, None, 3)  # the state tokens: the only outputs read
         for layer, block in enumerate(self.blocks):
-            x = block(x, attn_mask, _layer(adapter, layer, batch), _layer(ia3, layer, batch))
-        state_tokens = self.ln_f(x[:, n_prompt + 1::3])
+            last = layer == len(self.blocks) - 1
+            x = block(x, attn_mask, _layer(adapter, layer, batch), _layer(ia3, layer, batch),
+                      queries=states if last else None)
+        state_tokens = self.ln_f(x if len(self.blocks) else x[:, states])
         return torch.tanh(self.action_head(state_tokens)).float().reshape(*batch, k, self.act_dim)
 
     @staticmethod
-    def _attention_mask(token_mask: torch.Tensor | None, t: int) -> torch.Tensor | None:
-        """Causal mask with padded keys removed; ``None`` (SDPA's fused causal path) when no key
-        is padded. Every token keeps itself, so padded queries stay finite (and unused)."""
-        if token_mask is None or bool(token_mask.all()):
-            return None
-        causal = torch.ones(t, t, dtype=torch.bool, device=token_mask.device).tril_()
-        eye = torch.eye(t, dtype=torch.bool, device=token_mask.device)
-        return ((causal & token_mask[:, None, :]) | eye).unsqueeze(1)
+    def _attention_bias(token_mask: torch.Tensor | None, x: torch.Tensor,
+                        n_heads: int) -> torch.Tensor:
+        """The additive attention bias shared by every block, ``[N * n_heads | 1, T, T]`` in the
+        dtype the attention scores will have (bf16 under CPU autocast): 0 where a query attends,
+        ``-inf`` on future and padded keys. Every token keeps itself, so padded queries stay
+        finite (and unused). Built once per forward instead of once per block."""
+        n, t = x.shape[:2]
+        dtype = torch.get_autocast_dtype(x.device.type) \
+            if torch.is_autocast_enabled(x.device.type) else x.dtype
+        allowed = torch.ones(t, t, dtype=torch.bool, device=x.device).tril_()
+        if token_mask is not None:
+            eye = torch.eye(t, dtype=torch.bool, device=x.device)
+            allowed = (allowed & token_mask[:, None, :]) | eye  # [N, T, T]
+            if n_heads > 1:
+                allowed = allowed.repeat_interleave(n_heads, dim=0)
+        else:
+            allowed = allowed[None]
+        zero = torch.zeros((), dtype=dtype, device=x.device)
+        return torch.where(allowed, zero, torch.tensor(float("-inf"), dtype=dtype, device=x.device))
+
+
+def _layer_norm(ln: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
+    """``ln(x)``; under autocast, on ``x`` cast to the autocast dtype first (statistics are still
+    accumulated in fp32), so the normalised activations are written once, in bf16, instead of
+    in fp32 and then cast again for the next matmul."""
+    if torch.is_autocast_enabled(x.device.type):
+        x = x.to(torch.get_autocast_dtype(x.device.type))
+    return F.layer_norm(x, ln.normalized_shape, ln.weight, ln.bias, ln.eps)
+
+
+def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """``F.linear``; under ``torch.compile`` the bias is added outside the matmul, so inductor fuses
+    it into the next pointwise kernel instead of running ``addmm`` (which first broadcasts the
+    bias into the whole output on CPU)."""
+    if bias is None or not torch.compiler.is_compiling():
+        return F.linear(x, weight, bias)
+    out = F.linear(x, weight)
+    return out + bias.to(out.dtype)
+
+
+def _split_heads(z: torch.Tensor, parts: int, n_heads: int) -> tuple[torch.Tensor, ...]:
+    """``z [N, T, parts * d]`` (e.g. the fused qkv) -> ``parts`` contiguous ``[N * n_heads, T, d_h]``
+    tensors, in one copy (strided slices would be copied again by every ``bmm`` using them)."""
+    n, t, pd = z.shape
+    hd = pd // parts // n_heads
+    return z.view(n, t, parts, n_heads, hd).permute(2, 0, 3, 1, 4).contiguous().view(
+        parts, n * n_heads, t, hd).unbind(0)
+
+
+def _merge_heads(a: torch.Tensor, n: int) -> torch.Tensor:
+    """``[N * n_heads, T, d_h]`` -> ``[N, T, n_heads * d_h]``."""
+    nh, t, hd = a.shape
+    h = nh // n
+    return a if h == 1 else a.view(n, h, t, hd).transpose(1, 2).reshape(n, t, h * hd)
+
+
+def _causal_bias(t: int, like: torch.Tensor) -> torch.Tensor:
+    allowed = torch.ones(t, t, dtype=torch.bool, device=like.device).tril_()
+    return torch.zeros(1, t, t, dtype=like.dtype, device=like.device).masked_fill_(
+        ~allowed, float("-inf"))
+
+
+def _query_rows(attn_mask: torch.Tensor | None, queries: slice | None, t: int,
+                q3: torch.Tensor) -> torch.Tensor | None:
+    """The additive bias ``[N * n_heads | 1, Tq, T]`` of the queried rows (``None``: causal)."""
+    if attn_mask is not None and attn_mask.dtype == torch.bool:  # [N, 1, T, T] -> bias
+        n = attn_mask.shape[0]
+        attn_mask = torch.zeros(attn_mask.shape, dtype=q3.dtype, device=q3.device).masked_fill_(
+            ~attn_mask, float("-inf")).expand(n, q3.shape[0] // n, t, t).reshape(-1, t, t)
+    if queries is None:
+        return attn_mask
+    return (_causal_bias(t, q3) if attn_mask is None else attn_mask)[:, queries]
+
+
+def _attend(q3: torch.Tensor, k3: torch.Tensor, v3: torch.Tensor, bias: torch.Tensor | None,
+            dropout_p: float) -> torch.Tensor:
+    """Attention of head-split ``q3 [B, Tq, d_h]`` over ``k3, v3 [B, T, d_h]`` with an additive
+    ``bias`` (``None``: causal).
+
+    With gradients (training), the attention is written out, ``softmax(q kᵀ / √d_h + bias)`` as
+    one ``baddbmm``, then :func:`dropout` and a ``bmm``: on CPU, SDPA has no fused kernel with
+    dropout and its fused (flash) backward was measured several times slower than these batched
+    matmuls at DT sizes (60 tokens). Without gradients it is SDPA (the flash kernel).
+    """
+    if torch.is_grad_enabled() or dropout_p > 0:
+        if bias is None:
+            bias = _causal_bias(k3.shape[1], q3)
+        scores = torch.baddbmm(bias, q3, k3.transpose(1, 2), alpha=q3.shape[-1] ** -0.5)
+        # softmax accumulated and written in fp32 (CPU's bf16 softmax is ~3x slower on rows of 60)
+        weights = torch.softmax(scores, dim=-1, dtype=torch.float32).to(v3.dtype)
+        return torch.bmm(dropout(weights, dropout_p), v3)
+    mask = None if bias is None else bias.expand(q3.shape[0], *bias.shape[1:])
+    return F.scaled_dot_product_attention(q3, k3, v3, attn_mask=mask, is_causal=bias is None)
+
+
+def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, n_heads: int,
+              attn_mask: torch.Tensor | None = None, dropout_p: float = 0.0,
+              queries: slice | None = None) -> torch.Tensor:
+    """Multi-head attention of ``q [N, Tq, d]`` over ``k, v [N, T, d]``, returns ``[N, Tq, d]``.
+
+    ``attn_mask``: ``None`` (causal, ``Tq == T``), a boolean ``[N, 1, T, T]`` mask (True: attend) or
+    an additive bias ``[N * n_heads | 1, T, T]``; ``queries``: the rows of the mask the queries
+    are (``None``: all). See :func:`_attend` for the kernels.
+    """
+    (q3,), (k3,), (v3,) = (_split_heads(z, 1, n_heads) for z in (q, k, v))
+    return _merge_heads(_attend(q3, k3, v3, _query_rows(attn_mask, queries, k.shape[1], q3),
+                                dropout_p), q.shape[0])
+
+
+@torch.library.custom_op("torchrl_hdt::gelu", mutates_args=())
+def _gelu_op(x: torch.Tensor) -> torch.Tensor:
+    """ATen's exact GELU as an opaque op: under ``torch.compile`` on CPU, inductor's own erf-based
+    GELU kernels were measured ~2x slower than ATen's (forward and backward)."""
+    return F.gelu(x)
+
+
+@_gelu_op.register_fake
+def _(x):
+    return torch.empty_like(x)
+
+
+@torch.library.custom_op("torchrl_hdt::gelu_backward", mutates_args=())
+def _gelu_backward_op(grad: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return torch.ops.aten.gelu_backward(grad, x)
+
+
+@_gelu_backward_op.register_fake
+def _(grad, x):
+    return torch.empty_like(x)
+
+
+def _gelu_backward(ctx, grad):
+    return _gelu_backward_op(grad, ctx.saved_tensors[0])
+
+
+_gelu_op.register_autograd(_gelu_backward,
+                           setup_context=lambda ctx, inputs, output: ctx.save_for_backward(inputs[0]))
+
+
+def _gelu(x: torch.Tensor) -> torch.Tensor:
+    return _gelu_op(x) if torch.compiler.is_compiling() else F.gelu(x)
+
+
+@torch.library.custom_op("torchrl_hdt::uniform_int16", mutates_args=())
+def _uniform_int16(like: torch.Tensor) -> torch.Tensor:
+    """Uniform int16 values shaped like ``like``: four per 64-bit draw of torch's default
+    generator (``torch.manual_seed`` applies). An opaque op, so ``torch.compile`` keeps this fast
+    generator instead of lowering to its own per-element RNG."""
+    words = torch.empty((like.numel() + 3) // 4, dtype=torch.int64, device=like.device)
+    words.random_(-2 ** 63, 2 ** 63 - 1)
+    bits = words.view(torch.int16)
+    return (bits if bits.numel() == like.numel() else bits[:like.numel()].clone()).view(like.shape)
+
+
+@_uniform_int16.register_fake
+def _(like):
+    return torch.empty(like.shape, dtype=torch.int16, device=like.device)
+
+
+def dropout(x: torch.Tensor, p: float) -> torch.Tensor:
+    """Inverted dropout, zeroing each element with probability ``p`` (rounded to 1/65536).
+
+    The same distribution as ``F.dropout``, with its keep mask drawn from 16-bit uniform integers,
+    four per 64-bit draw: on CPU that is ~8x cheaper than ``bernoulli_`` (which was ~15% of a
+    training step). ``p = 0`` returns ``x`` itself.
+    """
+    if p <= 0.0:
+        return x
+    if p >= 1.0:
+        return x * 0.0
+    drop = round(p * 65536)
+    bits = _uniform_int16(x.detach())
+    scale = torch.full((), 65536 / (65536 - drop), dtype=x.dtype, device=x.device)
+    keep = torch.where(bits >= drop - 32768, scale, torch.zeros((), dtype=x.dtype, device=x.device))
+    return x * keep
 
 
 def _layer(weights: Mapping[str, torch.Tensor] | None, layer: int,
