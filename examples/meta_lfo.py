@@ -23,27 +23,15 @@ from torchrl.record.loggers.csv import CSVLogger
 from torchrl_hdt.collectors import make_rollout_env
 from torchrl_hdt.train import (atomic_save, data_efficiency, demo_without_actions, evaluate,
                                first_success, get_pipeline_preset, meta_lfo, prepare_adaptation)
-from torchrl_hdt.train.pipeline import arg, parse_args, run_offline
+from torchrl_hdt.train.pipeline import PipelineArgs, arg, parse_args, run_offline, suite_kwargs
 from torchrl_hdt.train.report import print_table, save_plot, save_results
 
 
 @dataclass
-class Args:
+class Args(PipelineArgs):
     """HDT meta-LfO: adapt to unseen tasks from one demonstration without actions."""
 
-    suite: str = arg("pointmaze", "task suite: pointmaze or metaworld-ml45")
-    preset: str = arg("small", "hyperparameters: small (2-core CPU), paper, tiny (smoke test)")
-    model: str = arg("", "model preset overriding the preset's (hdt, hdt-small, hdt-ia3, pdt, dt, ...)")
-    init: str = arg("hypernet", "adapter initialisation: hypernet (HDT) or random (HDT-Rand)")
-    seeds: list = arg([0], "adaptation seeds (data efficiency: mean of the two smallest over seeds)")
     budget: int = arg(0, "online episodes per task and seed (0: the preset's)")
-    tasks: str = arg("", "comma-separated test task names (default: all test tasks)")
-    run_dir: str = arg("runs/meta_lfo", "data, checkpoints, CSV logs, results.json and the plot")
-    data_dir: str = arg("", "expert dataset directory (default: <run-dir>/data)")
-    episode_steps: int = arg(0, "episode length (0: the suite's: 300 PointMaze, 200 Meta-World)")
-    workers: int = arg(2, "expert data collection processes")
-    threads: int = arg(2, "torch intra-op threads")
-    seed: int = arg(0, "seed of data collection and offline training")
 
 
 def main() -> None:
@@ -70,7 +58,7 @@ def main() -> None:
     # 1-3. expert data, DT pre-training (Algorithm 3), hypernetwork training (Algorithm 1)
     off = run_offline(args.suite, cfg, run_dir, args.data_dir or run_dir / "data", args.workers,
                       args.seed, logger, train_hypernet=args.init == "hypernet",
-                      suite_kwargs={"max_episode_steps": args.episode_steps} if args.episode_steps else None)
+                      suite_kwargs=suite_kwargs(args))
     suite = off.suite
     log.info("%s | %s | model %s", suite, off.dataset, cfg.model)
 

@@ -1,5 +1,4 @@
 """meta-IL / meta-LfO on the real PointMaze suite with short episodes."""
-import copy
 
 import pytest
 import torch

@@ -15,7 +15,7 @@ import argparse
 import json
 
 from torchrl_hdt.modules.adapters import adapter_parameters, inject_adapters
-from torchrl_hdt.modules.specs import AdapterSpec, BackboneSpec, HDTSpec, HyperNetworkSpec
+from torchrl_hdt.modules.specs import AdapterSpec, BackboneSpec, HDTSpec
 
 __all__ = ["PRESETS", "get_preset", "build_model", "count_parameters", "PAPER_SIZES"]
 

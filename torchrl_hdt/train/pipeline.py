@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from torchrl_hdt.train.hypernet import train_hypernetwork
 from torchrl_hdt.train.offline import set_normalization
 from torchrl_hdt.train.pretrain import pretrain_dt
 
-__all__ = ["arg", "parse_args", "Offline", "run_offline"]
+__all__ = ["arg", "parse_args", "PipelineArgs", "suite_kwargs", "Offline", "run_offline"]
 
 
 def arg(default: Any, help: str):
@@ -47,6 +48,35 @@ def parse_args(cls, argv=None):
             kwargs.update(type=type(default))
         parser.add_argument("--" + f.name.replace("_", "-"), **kwargs)
     return cls(**vars(parser.parse_args(argv)))
+
+
+@dataclass
+class PipelineArgs:
+    """The arguments every example shares (each example adds its own)."""
+
+    suite: str = arg("pointmaze", "task suite: pointmaze or metaworld-ml45")
+    preset: str = arg("small", "hyperparameters: small (2-core CPU), paper, tiny (smoke test)")
+    model: str = arg("", "model preset overriding the preset's (hdt, hdt-small, hdt-ia3, pdt, dt, ...)")
+    init: str = arg("hypernet", "adapter initialisation: hypernet (HDT) or random (HDT-Rand)")
+    seeds: list = arg([0], "adaptation seeds (data efficiency: mean of the two smallest over seeds)")
+    tasks: str = arg("", "comma-separated test task names (default: all test tasks)")
+    run_dir: str = arg("runs/meta_lfo", "data, checkpoints, CSV logs, results and the plot")
+    data_dir: str = arg("", "expert dataset directory (default: <run-dir>/data)")
+    episode_steps: int = arg(0, "episode length (0: the suite's: 300 PointMaze, 200 Meta-World)")
+    suite_kwargs: str = arg("", 'JSON suite options, e.g. \'{"goal_observable": false}\' for PointMaze')
+    workers: int = arg(2, "expert data collection processes")
+    threads: int = arg(2, "torch intra-op threads")
+    seed: int = arg(0, "seed of data collection and offline training")
+
+
+def suite_kwargs(args) -> dict:
+    """Suite constructor options from the examples' ``--suite-kwargs`` (JSON) and ``--episode-steps``."""
+    kwargs = json.loads(args.suite_kwargs) if args.suite_kwargs else {}
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"--suite-kwargs must be a JSON object, got {args.suite_kwargs!r}")
+    if args.episode_steps:
+        kwargs["max_episode_steps"] = args.episode_steps
+    return kwargs
 
 
 @dataclass
