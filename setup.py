@@ -19,8 +19,9 @@ setup(
         "matplotlib>=3.7",
     ],
     extras_require={
-        "test": ["pytest>=7", "pytest-timeout>=2", "hydra-core>=1.3"],
-        "bench": ["transformers>=4.40"],
+        # the tests include the benchmarks' smoke run, whose peer is TorchRL's DTActor (HF GPT2)
+        "test": ["pytest>=7", "pytest-timeout>=2", "hydra-core>=1.3", "transformers>=4.40,<6"],
+        "bench": ["transformers>=4.40,<6"],
         "hydra": ["hydra-core>=1.3", "omegaconf>=2.3"],
     },
     entry_points={"console_scripts": []},

@@ -1,0 +1,118 @@
+"""The levers behind :mod:`benchmarks.train_step`'s numbers, each measured on its own.
+
+For each size (``small``: 128 / 3 / 1, batch 256; ``paper``: 512 / 4 / 8, batch 64), a training
+step of our DT in our eager bf16 configuration (autocast, fused AdamW, dropout 0.1) against the
+same step with one lever undone, timed round-robin; ``speedup`` = time without / time with
+(> 1: the lever pays). The lever is undone by swapping one function of
+:mod:`torchrl_hdt.modules.decision_transformer` for the plain version during the "without"
+calls only:
+
+* ``fused_adamw``: ``AdamW(fused=True)`` vs the default (per-parameter for-loop on CPU);
+* ``int16_dropout``: dropout masks from 16-bit uniform integers vs ``F.dropout`` (``bernoulli_``);
+* ``written_out_attention``: ``baddbmm`` / fp32 softmax / dropout / ``bmm`` vs
+  ``F.scaled_dot_product_attention`` (with its dropout; math kernel on CPU);
+* ``last_block_state_queries``: the last block on the state tokens only vs on every token;
+* ``bf16_layer_norm``: LayerNorm on the bf16-cast input vs LayerNorm in fp32, then cast;
+* ``dropout_off`` (not a lever: the price of the paper's dropout 0.1): dropout 0 vs 0.1
+  (``speedup`` = time at 0.1 / time at 0).
+
+``bf16 autocast`` and ``torch.compile`` are in :mod:`benchmarks.train_step`
+(``bf16_vs_ours_fp32``, ``compile_speedup``).
+"""
+from __future__ import annotations
+
+import contextlib
+import copy
+
+import torch
+from torch.nn import functional as F
+
+from benchmarks import train_step as ts
+from benchmarks.common import interleaved, median, ratio
+
+NAME = "levers"
+LEVERS = ("fused_adamw", "int16_dropout", "written_out_attention", "last_block_state_queries",
+          "bf16_layer_norm", "dropout_off")
+FIELDS = ("sizes", "levers", "checks")
+
+
+def _sdpa_attend(q3, k3, v3, bias, dropout_p):
+    mask = None if bias is None else bias.expand(q3.shape[0], *bias.shape[1:])
+    return F.scaled_dot_product_attention(q3, k3, v3, attn_mask=mask, is_causal=bias is None,
+                                          dropout_p=dropout_p)
+
+
+def _fp32_layer_norm(ln, x):
+    return ln(x)
+
+
+def _bernoulli_dropout(x, p):
+    return F.dropout(x, p, training=p > 0)
+
+
+@contextlib.contextmanager
+def _swapped(name: str):
+    """Undoes lever ``name`` inside the block (a no-op for optimiser / config levers)."""
+    from torchrl_hdt.modules import decision_transformer as dtm
+
+    swaps = {"int16_dropout": ("dropout", _bernoulli_dropout),
+             "written_out_attention": ("_attend", _sdpa_attend),
+             "bf16_layer_norm": ("_layer_norm", _fp32_layer_norm)}
+    if name == "last_block_state_queries":
+        block = dtm.DecisionTransformerBlock
+        original = block.forward
+
+        def every_token(self, x, attn_mask, adapter=None, ia3=None, queries=None):
+            out = original(self, x, attn_mask, adapter, ia3, None)
+            return out if queries is None else out[:, queries]
+
+        block.forward = every_token
+        try:
+            yield
+        finally:
+            block.forward = original
+        return
+    if name not in swaps:
+        yield
+        return
+    attr, plain = swaps[name]
+    original = getattr(dtm, attr)
+    setattr(dtm, attr, plain)
+    try:
+        yield
+    finally:
+        setattr(dtm, attr, original)
+
+
+def lever_steps(name: str, size: dict, batch: dict, base) -> dict:
+    with_, without = copy.deepcopy(base), copy.deepcopy(base)
+    if name == "dropout_off":  # "with" = dropout 0, "without" = the paper's dropout 0.1
+        for m in with_.modules():
+            if isinstance(m, torch.nn.Dropout):
+                m.p = 0.0
+    on = ts.make_step(with_, ts.ours_loss, batch, bf16=True, fused=True)
+    off = ts.make_step(without, ts.ours_loss, batch, bf16=True, fused=name != "fused_adamw")
+
+    def off_step():
+        with _swapped(name):
+            return off()
+
+    return {"with": on, "without": off_step}
+
+
+def run(smoke: bool = False, repeats: int | None = None) -> dict:
+    sizes = ts.SMOKE_SIZES if smoke else ts.SIZES
+    repeats = repeats or (1 if smoke else 7)
+    out = {}
+    for size_name, size in sizes.items():
+        batch = ts.make_batch(size["batch"])
+        torch.manual_seed(0)
+        base = ts.make_ours(size["embed_dim"], size["n_layers"], size["n_heads"]).train()
+        row = {}
+        for name in LEVERS:
+            times = interleaved(lever_steps(name, size, batch, base), repeats,
+                                warmup=1 if smoke else 2)
+            row[name] = {"speedup": ratio(times["without"], times["with"]),
+                         "with_s": median(times["with"]), "without_s": median(times["without"])}
+        out[size_name] = row
+    return {"sizes": out, "levers": list(LEVERS), "checks": []}

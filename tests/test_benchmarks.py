@@ -1,0 +1,121 @@
+"""The benchmark runner's smoke run: it works, and its JSON carries every field (not a timed test)."""
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from benchmarks import run as runner
+from benchmarks.common import check, interleaved, ratio
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def smoke() -> dict:
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--smoke", "--json"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout)
+
+
+def test_smoke_runs_every_benchmark_without_error(smoke):
+    assert smoke["smoke"] is True
+    assert list(smoke["benchmarks"]) == list(runner.BENCHMARKS)
+    for name, res in smoke["benchmarks"].items():
+        assert "error" not in res, f"{name}: {res.get('error')}"
+        for field in runner.COMMON_FIELDS:
+            assert field in res, (name, field)
+        assert res["seconds"] > 0
+
+
+@pytest.mark.parametrize("name", list(runner.BENCHMARKS))
+def test_smoke_json_has_every_field(smoke, name):
+    module = importlib.import_module(runner.BENCHMARKS[name])
+    res = smoke["benchmarks"][name]
+    missing = [f for f in module.FIELDS if f not in res]
+    assert not missing, f"{name} misses {missing}"
+    # per-size / per-suite rows carry their own fields
+    for rows_key, fields_attr in (("sizes", "SIZE_FIELDS"), ("suites", "SUITE_FIELDS")):
+        fields = getattr(module, fields_attr, None)
+        if fields is None:
+            continue
+        assert res[rows_key], f"{name} has no {rows_key}"
+        for row_name, row in res[rows_key].items():
+            assert not [f for f in fields if f not in row], (name, row_name)
+
+
+def test_smoke_figures_are_finite_and_checks_consistent(smoke):
+    n_checks = 0
+    for name, res in smoke["benchmarks"].items():
+        for c in res["checks"]:
+            n_checks += 1
+            assert set(c) == {"metric", "value", "target", "op", "pass"}, (name, c)
+            assert math.isfinite(c["value"]) and c["value"] > 0, (name, c)
+            expected = c["value"] >= c["target"] if c["op"] == ">=" else c["value"] <= c["target"]
+            assert c["pass"] == expected, (name, c)
+    # train_step 2 sizes x 2 peers + loss, mfu, finetune 2, rollout 2 suites, collection 1 suite
+    assert n_checks == 5 + 1 + 2 + 2 + 1
+    assert smoke["all_pass"] == all(c["pass"] for r in smoke["benchmarks"].values() for c in r["checks"])
+
+
+def test_smoke_machine_info(smoke):
+    m = smoke["machine"]
+    assert m["cpu_model"] and m["logical_cpus"] >= 1 and m["torch_threads"] >= 1
+    assert isinstance(m["amx_bf16"], bool)
+
+
+def test_smoke_measures_what_it_says(smoke):
+    b = smoke["benchmarks"]
+    ft = b["finetune"]
+    # adapters only: far fewer trainable parameters and optimiser state than full fine-tuning
+    assert ft["trainable"]["adapter"] < ft["trainable"]["full"]
+    assert ft["optimizer_state_ratio"] == pytest.approx(
+        ft["memory_bytes"]["adapter"]["optimizer_state"] / ft["memory_bytes"]["full"]["optimizer_state"])
+    assert b["mfu"]["flops_per_step"] > 0
+    assert b["mfu"]["flops_per_step"] <= b["mfu"]["dense_flops_per_step"] * 1.5
+    for row in b["train_step"]["sizes"].values():
+        assert set(row["seq_per_s"]) == set(b["train_step"]["variants"])
+    for row in b["rollout"]["suites"].values():
+        if row["skipped"] is None:
+            assert row["sequential_bound"] <= min(row["env_steps_per_s"], row["policy_steps_per_s"])
+
+
+def test_table_lists_every_check(smoke):
+    text = runner.table(smoke["benchmarks"])
+    for res in smoke["benchmarks"].values():
+        for c in res["checks"]:
+            assert c["metric"] in text
+    assert "factor" not in runner.levers_table(smoke["benchmarks"]["levers"])
+    assert "fused_adamw" in runner.levers_table(smoke["benchmarks"]["levers"])
+
+
+def test_unknown_benchmark_is_refused(capsys):
+    with pytest.raises(SystemExit) as err:
+        runner.main(["--only", "nope"])
+    assert err.value.code == 2
+    assert "unknown benchmark" in capsys.readouterr().err
+
+
+def test_table_reports_errors():
+    text = runner.table({"x": {"error": "Traceback\nValueError: boom", "checks": []}})
+    assert "ERROR" in text and "boom" in text
+
+
+def test_interleaved_rotates_and_ratio_is_median_of_rounds():
+    calls = []
+    times = interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")},
+                        repeats=3, warmup=1)
+    assert calls == ["a", "b", "a", "b", "b", "a", "a", "b"]
+    assert [len(v) for v in times.values()] == [3, 3]
+    assert ratio([2.0, 4.0, 9.0], [1.0, 1.0, 1.0]) == 4.0
+
+
+def test_check_ops():
+    assert check("m", 3.0, 2.0)["pass"] and not check("m", 1.0, 2.0)["pass"]
+    assert check("m", 0.5, 0.7, "<=")["pass"] and not check("m", 0.8, 0.7, "<=")["pass"]
