@@ -16,6 +16,8 @@ from typing import Callable, Mapping
 
 import torch
 
+from torchrl_hdt.precision import bf16_is_fast
+
 __all__ = ["set_threads", "interleaved", "median", "ratio", "matmul_rate", "machine_info",
            "check", "Timer"]
 
@@ -102,12 +104,19 @@ def machine_info() -> dict:
     except OSError:
         load = float("nan")
     return {"cpu_model": model, "logical_cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-            "amx_bf16": amx, "load_avg_1min": round(load, 2), "torch": torch.__version__,
+            "amx_bf16": amx, "bf16_is_fast": bf16_is_fast("cpu"), "load_avg_1min": round(load, 2), "torch": torch.__version__,
             "python": platform.python_version()}
 
 
-def check(metric: str, value: float, target: float, op: str = ">=") -> dict:
-    """One row of the runner's table: ``value op target`` (``">="`` or ``"<="``)."""
+def check(metric: str, value: float | None, target: float, op: str = ">=",
+          skipped: str | None = None) -> dict:
+    """One row of the runner's table: ``value op target`` (``">="`` or ``"<="``).
+
+    ``skipped``: why it was not measured on this machine (``value`` is then ``None`` and ``pass``
+    ``None``: neither a pass nor a miss)."""
+    if skipped is not None:
+        return {"metric": metric, "value": None, "target": float(target), "op": op, "pass": None,
+                "skipped": skipped}
     ok = value >= target if op == ">=" else value <= target
     return {"metric": metric, "value": float(value), "target": float(target), "op": op,
-            "pass": bool(ok)}
+            "pass": bool(ok), "skipped": None}

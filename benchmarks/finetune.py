@@ -2,7 +2,8 @@
 
 The model is preset ``"hdt"``'s DT (512 / 4 / 8, Meta-World sizes, dropout 0.1); windows of
 ``K = 20`` steps, batch 64, one training step = forward + action-MSE loss + backward + AdamW step,
-bf16 autocast and fused AdamW for both (eager; what the adaptation stages run).
+bf16 autocast where bf16 is fast (``autocast="auto"``) and fused AdamW for both (eager; what the
+adaptation stages run).
 
 * ``adapter``: bottleneck-16 adapters injected in every block, ``freeze_all_but_adapters``: AdamW
   over ψ only (69,632 parameters) and no gradient computed for any frozen weight;
@@ -21,6 +22,7 @@ import torch
 
 from benchmarks import train_step as ts
 from benchmarks.common import check, interleaved, median, ratio, set_threads
+from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "finetune"
 TARGETS = {"step_time_ratio": 0.7, "optimizer_state_ratio": 0.01}
@@ -49,9 +51,10 @@ def build(kind: str, size: dict | None = None, bottleneck: int = 16):
 
 def make_step(model, params: list, batch: dict):
     opt = torch.optim.AdamW(params, lr=1e-4, fused=True)
+    bf16 = bf16_is_fast("cpu")
 
     def step():
-        with torch.autocast("cpu", torch.bfloat16):
+        with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
             loss = ts.ours_loss(model, batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()

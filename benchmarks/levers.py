@@ -1,7 +1,8 @@
 """The levers behind :mod:`benchmarks.train_step`'s numbers, each measured on its own.
 
 For each size (``small``: 128 / 3 / 1, batch 256; ``paper``: 512 / 4 / 8, batch 64), a training
-step of our DT in our eager bf16 configuration (autocast, fused AdamW, dropout 0.1) against the
+step of our DT in our eager training configuration (bf16 autocast where bf16 is fast, fused AdamW,
+dropout 0.1) against the
 same step with one lever undone, timed round-robin; ``speedup`` = time without / time with
 (> 1: the lever pays). The lever is undone by swapping one function of
 :mod:`torchrl_hdt.modules.decision_transformer` for the plain version during the "without"
@@ -12,12 +13,13 @@ calls only:
 * ``written_out_attention``: ``baddbmm`` / fp32 softmax / dropout / ``bmm`` vs
   ``F.scaled_dot_product_attention`` (with its dropout; math kernel on CPU);
 * ``last_block_state_queries``: the last block on the state tokens only vs on every token;
-* ``bf16_layer_norm``: LayerNorm on the bf16-cast input vs LayerNorm in fp32, then cast;
+* ``bf16_layer_norm``: LayerNorm on the bf16-cast input vs LayerNorm in fp32, then cast (only
+  measured where bf16 is fast: without autocast the two are the same code);
 * ``dropout_off`` (not a lever: the price of the paper's dropout 0.1): dropout 0 vs 0.1
   (``speedup`` = time at 0.1 / time at 0).
 
 ``bf16 autocast`` and ``torch.compile`` are in :mod:`benchmarks.train_step`
-(``bf16_vs_ours_fp32``, ``compile_speedup``).
+(``eager_vs_ours_fp32``, ``compile_speedup``).
 """
 from __future__ import annotations
 
@@ -29,11 +31,12 @@ from torch.nn import functional as F
 
 from benchmarks import train_step as ts
 from benchmarks.common import interleaved, median, ratio
+from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "levers"
 LEVERS = ("fused_adamw", "int16_dropout", "written_out_attention", "last_block_state_queries",
           "bf16_layer_norm", "dropout_off")
-FIELDS = ("sizes", "levers", "checks")
+FIELDS = ("sizes", "levers", "bf16", "checks")
 
 
 def _sdpa_attend(q3, k3, v3, bias, dropout_p):
@@ -84,14 +87,14 @@ def _swapped(name: str):
         setattr(dtm, attr, original)
 
 
-def lever_steps(name: str, size: dict, batch: dict, base) -> dict:
+def lever_steps(name: str, size: dict, batch: dict, base, bf16: bool) -> dict:
     with_, without = copy.deepcopy(base), copy.deepcopy(base)
     if name == "dropout_off":  # "with" = dropout 0, "without" = the paper's dropout 0.1
         for m in with_.modules():
             if isinstance(m, torch.nn.Dropout):
                 m.p = 0.0
-    on = ts.make_step(with_, ts.ours_loss, batch, bf16=True, fused=True)
-    off = ts.make_step(without, ts.ours_loss, batch, bf16=True, fused=name != "fused_adamw")
+    on = ts.make_step(with_, ts.ours_loss, batch, bf16=bf16, fused=True)
+    off = ts.make_step(without, ts.ours_loss, batch, bf16=bf16, fused=name != "fused_adamw")
 
     def off_step():
         with _swapped(name):
@@ -103,6 +106,7 @@ def lever_steps(name: str, size: dict, batch: dict, base) -> dict:
 def run(smoke: bool = False, repeats: int | None = None) -> dict:
     sizes = ts.SMOKE_SIZES if smoke else ts.SIZES
     repeats = repeats or (1 if smoke else 7)
+    bf16 = bf16_is_fast("cpu")
     out = {}
     for size_name, size in sizes.items():
         batch = ts.make_batch(size["batch"])
@@ -110,9 +114,13 @@ def run(smoke: bool = False, repeats: int | None = None) -> dict:
         base = ts.make_ours(size["embed_dim"], size["n_layers"], size["n_heads"]).train()
         row = {}
         for name in LEVERS:
-            times = interleaved(lever_steps(name, size, batch, base), repeats,
+            if name == "bf16_layer_norm" and not bf16:
+                row[name] = {"speedup": None, "with_s": None, "without_s": None,
+                             "skipped": ts.NO_BF16}
+                continue
+            times = interleaved(lever_steps(name, size, batch, base, bf16), repeats,
                                 warmup=1 if smoke else 2)
             row[name] = {"speedup": ratio(times["without"], times["with"]),
                          "with_s": median(times["with"]), "without_s": median(times["without"])}
         out[size_name] = row
-    return {"sizes": out, "levers": list(LEVERS), "checks": []}
+    return {"sizes": out, "levers": list(LEVERS), "bf16": bf16, "checks": []}

@@ -4,7 +4,8 @@ For each suite (PointMaze, Meta-World ML45), on the suite's first test task, one
 iteration's batch: 20 envs of the task stepped as one batch
 (:func:`torchrl_hdt.collectors.make_rollout_env`: the suite's vectorised env with TorchRL's
 ``TargetReturn`` and ``StepCounter``), the policy ``RolloutContext(make_dt_actor(dt), ...)`` with
-ε-greedy (0.2) exploration and bf16 autocast, where ``dt`` is preset ``"hdt"``'s DT (512 / 4 / 8)
+ε-greedy (0.2) exploration and ``autocast="auto"`` (bf16 where it is fast), where ``dt`` is
+preset ``"hdt"``'s DT (512 / 4 / 8)
 with its bottleneck-16 adapters injected, and :func:`torchrl_hdt.collectors.make_collector`
 (one batch = one whole episode of every env, what ``meta_lfo`` runs). Three rates, env steps/s,
 timed round-robin:
@@ -34,7 +35,7 @@ SUITE_FIELDS = ("task", "episode_length", "env_steps_per_s", "policy_steps_per_s
 SMOKE = dict(num_envs=2, episode_length=4, size=dict(embed_dim=32, n_layers=1, n_heads=1))
 
 
-def _policy(suite, env, size: dict | None, autocast: bool = True):
+def _policy(suite, env, size: dict | None, autocast: bool | str = "auto"):
     from torchrl_hdt.collectors.online import EpsilonGreedy
     from torchrl_hdt.modules import RolloutContext, inject_adapters, make_dt_actor
     from torchrl_hdt.presets import get_preset

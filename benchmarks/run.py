@@ -48,8 +48,9 @@ def table(results: dict) -> str:
             rows.append((name, "error", res["error"].splitlines()[-1][:60], "", "ERROR"))
             continue
         for c in res["checks"]:
+            verdict = "skipped: " + c["skipped"] if c.get("skipped") else "pass" if c["pass"] else "miss"
             rows.append((name, c["metric"], _fmt(c["value"]), f"{c['op']} {_fmt(c['target'])}",
-                         "pass" if c["pass"] else "miss"))
+                         verdict))
         for suite, row in (res.get("suites") or {}).items():
             if isinstance(row, dict) and row.get("skipped"):
                 rows.append((name, suite, row["skipped"][:60], "", "skipped"))
@@ -60,11 +61,13 @@ def table(results: dict) -> str:
 
 
 def levers_table(res: dict) -> str:
-    lines = ["lever (eager bf16 step; speed-up = time without / with)   " +
+    precision = "bf16" if res.get("bf16") else "fp32"
+    lines = [f"{'lever (eager ' + precision + ' step; speed-up = time without / with)':<58}" +
              "  ".join(f"{s:>8}" for s in res["sizes"])]
     for lever in res["levers"]:
+        cells = [res["sizes"][s][lever]["speedup"] for s in res["sizes"]]
         lines.append(f"{lever:<58}" + "  ".join(
-            f"{res['sizes'][s][lever]['speedup']:>7.2f}x" for s in res["sizes"]))
+            f"{'skipped':>8}" if c is None else f"{c:>7.2f}x" for c in cells))
     return "\n".join(lines)
 
 
@@ -95,13 +98,15 @@ def main(argv=None) -> int:
         results[name] = res
     out = {"command": "python -m benchmarks.run " + " ".join(argv if argv is not None else sys.argv[1:]),
            "smoke": args.smoke, "machine": machine_info(), "benchmarks": results,
-           "all_pass": ok and all(c["pass"] for r in results.values() for c in r["checks"])}
+           "all_pass": ok and all(c["pass"] for r in results.values() for c in r["checks"]
+                                  if not c.get("skipped"))}
     if args.json:
         print(json.dumps(out, indent=1, default=str))
     else:
         m = out["machine"]
         print(f"{m['cpu_model']}, {m['logical_cpus']} logical CPUs, torch {m['torch']} "
               f"({m['torch_threads']} threads), AMX bf16: {m['amx_bf16']}, "
+              f"native bf16 (autocast pays): {m['bf16_is_fast']}, "
               f"load {m['load_avg_1min']}")
         print(table(results))
         if "levers" in results and "error" not in results["levers"]:

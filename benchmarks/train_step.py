@@ -17,8 +17,13 @@ Contenders, all timed round-robin in the same run (see :mod:`benchmarks.common`)
 * ``peer_fp32``: ``DTActor`` as users run it: fp32, ``torch.optim.AdamW`` defaults;
 * ``peer_bf16``: the same under ``torch.autocast("cpu", torch.bfloat16)`` (AMX): its best;
 * ``ours_fp32``: our DT, fp32, default AdamW: the numerical reference;
-* ``ours_bf16``: bf16 autocast, fused AdamW, eager;
-* ``ours_best``: bf16 autocast, fused AdamW, ``torch.compile`` (inductor) of forward + loss.
+* ``ours_eager``: our training configuration, eager: bf16 autocast where bf16 is fast
+  (:func:`torchrl_hdt.precision.bf16_is_fast`, what ``autocast="auto"`` picks), fused AdamW;
+* ``ours_best``: ``ours_eager`` with ``torch.compile`` (inductor) of forward + loss.
+
+On a CPU without native bf16 (no AMX / AVX512-BF16) bf16 autocast is slower than fp32 by one or
+two orders of magnitude, so there ``peer_bf16`` is skipped (it is not the peer's best; its fp32
+is), ``ours_eager`` / ``ours_best`` run in fp32, and the ``vs_peer_bf16`` check says "skipped".
 
 The loss check trains copies of one model on one fixed batch (dropout off, so the runs are
 deterministic) with ``ours_fp32`` and ``ours_best`` for a few steps and reports the largest
@@ -33,6 +38,7 @@ import torch
 from torch.nn import functional as F
 
 from benchmarks.common import check, interleaved, median, ratio
+from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "train_step"
 OBS_DIM, ACT_DIM, CONTEXT, EPISODE = 39, 4, 20, 200
@@ -40,14 +46,15 @@ SIZES = {"small": dict(embed_dim=128, n_layers=3, n_heads=1, batch=256),
          "paper": dict(embed_dim=512, n_layers=4, n_heads=8, batch=64)}
 SMOKE_SIZES = {"small": dict(embed_dim=32, n_layers=1, n_heads=1, batch=8),
                "paper": dict(embed_dim=64, n_layers=2, n_heads=2, batch=4)}
-VARIANTS = ("peer_fp32", "peer_bf16", "ours_fp32", "ours_bf16", "ours_best")
+VARIANTS = ("peer_fp32", "peer_bf16", "ours_fp32", "ours_eager", "ours_best")
 #: relative tolerance of ``ours_best``'s losses against ``ours_fp32``'s (bf16 has 8 mantissa bits)
 LOSS_RTOL = 0.02
 TARGETS = {"vs_peer_fp32": 3.0, "vs_peer_bf16": 2.0}
 FIELDS = ("sizes", "variants", "loss_rtol", "loss_max_rel_diff", "compile_backend", "checks")
-SIZE_FIELDS = ("embed_dim", "n_layers", "n_heads", "batch", "seq_per_s", "vs_peer_fp32",
-               "vs_peer_bf16", "best_vs_ours_fp32", "bf16_vs_ours_fp32", "compile_speedup",
+SIZE_FIELDS = ("embed_dim", "n_layers", "n_heads", "batch", "bf16", "seq_per_s", "vs_peer_fp32",
+               "vs_peer_bf16", "best_vs_ours_fp32", "eager_vs_ours_fp32", "compile_speedup",
                "params_ours", "params_peer")
+NO_BF16 = "no native bf16 on this CPU (bf16 autocast is slower than fp32 here)"
 
 
 def make_batch(batch: int, context: int = CONTEXT, episode: int = EPISODE, seed: int = 0) -> dict:
@@ -119,32 +126,38 @@ def make_step(model, loss_fn: Callable, batch: dict, bf16: bool, fused: bool = F
     return step
 
 
-def variant_steps(size: dict, batch: dict, dropout: float = 0.1, backend: str = "inductor",
-                  seed: int = 0) -> tuple[dict[str, Callable], tuple[int, int]]:
+def variant_steps(size: dict, batch: dict, bf16: bool, dropout: float = 0.1,
+                  backend: str = "inductor", seed: int = 0
+                  ) -> tuple[dict[str, Callable], tuple[int, int]]:
+    """The contenders' training steps (``peer_bf16`` only where ``bf16``)."""
     torch.manual_seed(seed)
     dims = (size["embed_dim"], size["n_layers"], size["n_heads"])
     peer, ours = make_peer(*dims, dropout), make_ours(*dims, dropout)
-    models = {name: copy.deepcopy(peer if name.startswith("peer") else ours) for name in VARIANTS}
+    variants = [v for v in VARIANTS if bf16 or v != "peer_bf16"]
+    models = {name: copy.deepcopy(peer if name.startswith("peer") else ours) for name in variants}
     for m in models.values():
         m.train()
-    return {
+    steps = {
         "peer_fp32": make_step(models["peer_fp32"], peer_loss, batch, bf16=False),
-        "peer_bf16": make_step(models["peer_bf16"], peer_loss, batch, bf16=True),
         "ours_fp32": make_step(models["ours_fp32"], ours_loss, batch, bf16=False),
-        "ours_bf16": make_step(models["ours_bf16"], ours_loss, batch, bf16=True, fused=True),
-        "ours_best": make_step(models["ours_best"], ours_loss, batch, bf16=True, fused=True,
+        "ours_eager": make_step(models["ours_eager"], ours_loss, batch, bf16=bf16, fused=True),
+        "ours_best": make_step(models["ours_best"], ours_loss, batch, bf16=bf16, fused=True,
                                compile=True, backend=backend),
-    }, (sum(p.numel() for p in ours.parameters()), sum(p.numel() for p in peer.parameters()))
+    }
+    if bf16:
+        steps["peer_bf16"] = make_step(models["peer_bf16"], peer_loss, batch, bf16=True)
+    return ({v: steps[v] for v in variants},
+            (sum(p.numel() for p in ours.parameters()), sum(p.numel() for p in peer.parameters())))
 
 
-def loss_match(size: dict, steps: int, backend: str) -> float:
+def loss_match(size: dict, steps: int, backend: str, bf16: bool) -> float:
     """Largest relative difference between ``ours_best``'s and ``ours_fp32``'s losses over
     ``steps`` training steps of copies of one model on one batch (dropout 0: deterministic)."""
     torch.manual_seed(1)
     base = make_ours(size["embed_dim"], size["n_layers"], size["n_heads"], dropout=0.0)
     batch = make_batch(size["batch"], seed=1)
     ref = make_step(copy.deepcopy(base), ours_loss, batch, bf16=False, lr=1e-3)
-    best = make_step(copy.deepcopy(base), ours_loss, batch, bf16=True, fused=True, compile=True,
+    best = make_step(copy.deepcopy(base), ours_loss, batch, bf16=bf16, fused=True, compile=True,
                      backend=backend, lr=1e-3)
     diffs = []
     for _ in range(steps):
@@ -157,23 +170,25 @@ def run(smoke: bool = False, repeats: int | None = None) -> dict:
     sizes = SMOKE_SIZES if smoke else SIZES
     repeats = repeats or (1 if smoke else 7)
     backend = "eager" if smoke else "inductor"
+    bf16 = bf16_is_fast("cpu")
     out_sizes, checks, loss_diffs = {}, [], []
     for size_name, size in sizes.items():
         batch = make_batch(size["batch"])
-        steps, (n_ours, n_peer) = variant_steps(size, batch, backend=backend)
+        steps, (n_ours, n_peer) = variant_steps(size, batch, bf16, backend=backend)
         times = interleaved(steps, repeats, warmup=1 if smoke else 3)
         b = size["batch"]
-        row = {**size, "seq_per_s": {k: b / median(v) for k, v in times.items()},
+        row = {**size, "bf16": bf16, "seq_per_s": {k: b / median(v) for k, v in times.items()},
                "vs_peer_fp32": ratio(times["peer_fp32"], times["ours_best"]),
-               "vs_peer_bf16": ratio(times["peer_bf16"], times["ours_best"]),
+               "vs_peer_bf16": ratio(times["peer_bf16"], times["ours_best"]) if bf16 else None,
                "best_vs_ours_fp32": ratio(times["ours_fp32"], times["ours_best"]),
-               "bf16_vs_ours_fp32": ratio(times["ours_fp32"], times["ours_bf16"]),
-               "compile_speedup": ratio(times["ours_bf16"], times["ours_best"]),
+               "eager_vs_ours_fp32": ratio(times["ours_fp32"], times["ours_eager"]),
+               "compile_speedup": ratio(times["ours_eager"], times["ours_best"]),
                "params_ours": n_ours, "params_peer": n_peer}
         out_sizes[size_name] = row
         for key, target in TARGETS.items():
-            checks.append(check(f"{size_name}: ours/{key.removeprefix('vs_')} seq/s", row[key], target))
-        loss_diffs.append(loss_match(size, 2 if smoke else 10, backend))
+            checks.append(check(f"{size_name}: ours/{key.removeprefix('vs_')} seq/s", row[key], target,
+                                skipped=NO_BF16 if row[key] is None else None))
+        loss_diffs.append(loss_match(size, 2 if smoke else 10, backend, bf16))
     loss_diff = max(loss_diffs)
     checks.append(check("loss |best-fp32|/fp32 (rel.)", loss_diff, LOSS_RTOL, "<="))
     return {"sizes": out_sizes, "variants": list(VARIANTS), "loss_rtol": LOSS_RTOL,

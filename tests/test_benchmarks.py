@@ -55,13 +55,20 @@ def test_smoke_figures_are_finite_and_checks_consistent(smoke):
     for name, res in smoke["benchmarks"].items():
         for c in res["checks"]:
             n_checks += 1
-            assert set(c) == {"metric", "value", "target", "op", "pass"}, (name, c)
-            assert math.isfinite(c["value"]) and c["value"] > 0, (name, c)
+            assert set(c) == {"metric", "value", "target", "op", "pass", "skipped"}, (name, c)
+            if c["skipped"]:  # only the bf16 peer, and only where bf16 is not fast
+                assert not smoke["machine"]["bf16_is_fast"] and "bf16" in c["metric"], c
+                assert c["value"] is None and c["pass"] is None
+                continue
+            assert math.isfinite(c["value"]) and c["value"] >= 0, (name, c)
+            if c["op"] == ">=":  # speed-ups and utilisations: something was measured
+                assert c["value"] > 0, (name, c)
             expected = c["value"] >= c["target"] if c["op"] == ">=" else c["value"] <= c["target"]
             assert c["pass"] == expected, (name, c)
     # train_step 2 sizes x 2 peers + loss, mfu, finetune 2, rollout 2 suites, collection 1 suite
     assert n_checks == 5 + 1 + 2 + 2 + 1
-    assert smoke["all_pass"] == all(c["pass"] for r in smoke["benchmarks"].values() for c in r["checks"])
+    assert smoke["all_pass"] == all(c["pass"] for r in smoke["benchmarks"].values()
+                                    for c in r["checks"] if not c["skipped"])
 
 
 def test_smoke_machine_info(smoke):
@@ -80,7 +87,9 @@ def test_smoke_measures_what_it_says(smoke):
     assert b["mfu"]["flops_per_step"] > 0
     assert b["mfu"]["flops_per_step"] <= b["mfu"]["dense_flops_per_step"] * 1.5
     for row in b["train_step"]["sizes"].values():
-        assert set(row["seq_per_s"]) == set(b["train_step"]["variants"])
+        expected = set(b["train_step"]["variants"]) - (set() if row["bf16"] else {"peer_bf16"})
+        assert set(row["seq_per_s"]) == expected
+    assert b["mfu"]["peak"] == ("bf16" if smoke["machine"]["bf16_is_fast"] else "fp32")
     for row in b["rollout"]["suites"].values():
         if row["skipped"] is None:
             assert row["sequential_bound"] <= min(row["env_steps_per_s"], row["policy_steps_per_s"])
@@ -91,7 +100,6 @@ def test_table_lists_every_check(smoke):
     for res in smoke["benchmarks"].values():
         for c in res["checks"]:
             assert c["metric"] in text
-    assert "factor" not in runner.levers_table(smoke["benchmarks"]["levers"])
     assert "fused_adamw" in runner.levers_table(smoke["benchmarks"]["levers"])
 
 
@@ -119,3 +127,5 @@ def test_interleaved_rotates_and_ratio_is_median_of_rounds():
 def test_check_ops():
     assert check("m", 3.0, 2.0)["pass"] and not check("m", 1.0, 2.0)["pass"]
     assert check("m", 0.5, 0.7, "<=")["pass"] and not check("m", 0.8, 0.7, "<=")["pass"]
+    skipped = check("m", None, 2.0, skipped="no bf16")
+    assert skipped["pass"] is None and "skipped: no bf16" in runner.table({"x": {"checks": [skipped]}})

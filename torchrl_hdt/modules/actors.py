@@ -21,6 +21,8 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
+from torchrl_hdt.precision import resolve_autocast
+
 __all__ = ["ActorKeys", "HyperNetworkModule", "make_dt_actor", "make_hdt_actor", "make_pdt_actor",
            "RolloutContext"]
 
@@ -153,7 +155,8 @@ class RolloutContext(TensorDictModuleBase):
         obs_dim, act_dim: sizes.
         keys: :class:`ActorKeys`.
         exploration: optional ``TensorDictBase -> TensorDictBase`` that may change ``"action"``.
-        autocast: run the actor under ``torch.autocast(device, torch.bfloat16)``.
+        autocast: run the actor under ``torch.autocast(device, torch.bfloat16)``: ``True``,
+            ``False`` or ``"auto"`` (where bf16 is fast, see :mod:`torchrl_hdt.precision`).
 
     Examples:
         >>> import torch
@@ -168,7 +171,7 @@ class RolloutContext(TensorDictModuleBase):
 
     def __init__(self, actor: Callable, context: int, obs_dim: int, act_dim: int,
                  keys: ActorKeys = ActorKeys(), exploration: Callable | None = None,
-                 autocast: bool = False):
+                 autocast: bool | str = False):
         super().__init__()
         self.actor, self.context, self.obs_dim, self.act_dim = actor, context, obs_dim, act_dim
         self.keys, self.exploration, self.autocast = keys, exploration, autocast
@@ -210,7 +213,8 @@ class RolloutContext(TensorDictModuleBase):
             keys.mask: torch.ones(n, dtype=torch.bool, device=obs.device),
         }, batch_size=[n])
         hist = torch.cat([hist[:, 1:], step.unsqueeze(1)], dim=1)
-        with torch.autocast(obs.device.type, torch.bfloat16, enabled=self.autocast):
+        with torch.autocast(obs.device.type, torch.bfloat16,
+                            enabled=resolve_autocast(self.autocast, obs.device)):
             pred = self.actor(_window_td(hist))
         action = pred.get(keys.action_pred)[:, -1].float()
         tensordict.set(keys.action, action.reshape(*batch, self.act_dim))

@@ -31,7 +31,8 @@ class PipelineConfig:
     weight_decay: float = 1e-4
     warmup_steps: int = 1000
     grad_clip: float = 0.25
-    autocast: bool = True  #: bf16 autocast on CPU (AMX)
+    #: bf16 autocast: True, False or "auto" (on where bf16 is fast: AMX, AVX512-BF16, bf16 GPUs)
+    autocast: bool | str = "auto"
     # Algorithm 3: DT pre-training, and Algorithm 1: hypernetwork training
     pretrain_iterations: int = 4000
     hypernet_iterations: int = 4000

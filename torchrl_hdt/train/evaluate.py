@@ -20,7 +20,7 @@ __all__ = ["evaluate", "first_success", "data_efficiency"]
 
 @torch.no_grad()
 def evaluate(suite: Suite, task, actor, target_return: float, episodes: int = 10, seed: int = 0,
-             context: int = 20, env=None, autocast: bool = False) -> dict:
+             context: int = 20, env=None, autocast: bool | str = False) -> dict:
     """Greedy rollouts of ``actor`` (a window actor) on ``task``, all episodes as one env batch.
 
     Args:
@@ -33,7 +33,7 @@ def evaluate(suite: Suite, task, actor, target_return: float, episodes: int = 10
         context: K.
         env: an existing batch of ``episodes`` envs of ``task`` (from
             :func:`~torchrl_hdt.collectors.make_rollout_env`) to reuse.
-        autocast: bf16 autocast for the policy.
+        autocast: bf16 autocast for the policy (``True``, ``False`` or ``"auto"``).
 
     Returns:
         ``{"success_rate", "mean_return", "success": [bool per episode], "return": [...]}``.

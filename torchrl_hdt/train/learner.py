@@ -2,7 +2,7 @@
 
 Holds the optimiser (AdamW over exactly the parameters the stage trains: the whole DT, the
 hypernetwork, the adapters ψ or the prompt), a linear warm-up, gradient clipping and optional bf16
-autocast (AMX on CPU). Parameters outside ``params`` get ``requires_grad=False`` from the caller, so
+autocast (``"auto"``: where bf16 is fast, see :mod:`torchrl_hdt.precision`). Parameters outside ``params`` get ``requires_grad=False`` from the caller, so
 no gradient is computed for them.
 """
 from __future__ import annotations
@@ -13,6 +13,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.precision import resolve_autocast
 
 __all__ = ["Learner"]
 
@@ -24,7 +25,8 @@ class Learner:
         loss: the loss module (its actor is run on every batch).
         params: the trained parameters.
         lr, weight_decay, warmup_steps, grad_clip: optimisation settings.
-        autocast: run forward and backward under ``torch.autocast(device, torch.bfloat16)``.
+        autocast: run forward and backward under ``torch.autocast(device, torch.bfloat16)``:
+            ``True``, ``False`` or ``"auto"`` (where bf16 is fast on the parameters' device).
 
     Examples:
         >>> import torch
@@ -38,7 +40,7 @@ class Learner:
 
     def __init__(self, loss: ActionMSELoss, params: Iterable[torch.nn.Parameter], lr: float = 1e-4,
                  weight_decay: float = 1e-4, warmup_steps: int = 0, grad_clip: float | None = 0.25,
-                 autocast: bool = False):
+                 autocast: bool | str = False):
         self.loss = loss
         self.params = [p for p in params]
         if not self.params:
@@ -47,7 +49,8 @@ class Learner:
         warmup = max(1, warmup_steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda step: min(1.0, (step + 1) / warmup))
-        self.grad_clip, self.autocast = grad_clip, autocast
+        self.grad_clip = grad_clip
+        self.autocast = resolve_autocast(autocast, self.params[0].device)
 
     def update(self, batch: TensorDictBase) -> float:
         """One step on ``batch``; returns the loss."""

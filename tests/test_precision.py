@@ -1,0 +1,36 @@
+import pytest
+import torch
+
+from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
+from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.precision import _cpu_flags, bf16_is_fast, resolve_autocast
+from torchrl_hdt.train.config import get_pipeline_preset
+from torchrl_hdt.train.learner import Learner
+
+
+def test_resolve_passes_bools_and_refuses_junk():
+    assert resolve_autocast(True) is True and resolve_autocast(False) is False
+    assert resolve_autocast("auto") is bf16_is_fast("cpu")
+    with pytest.raises(ValueError, match="autocast must be"):
+        resolve_autocast("yes")
+
+
+@pytest.mark.skipif(not _cpu_flags(), reason="no /proc/cpuinfo flags to compare with")
+def test_cpu_probe_agrees_with_cpuinfo_flags():
+    assert bf16_is_fast("cpu") == bool(_cpu_flags() & {"amx_bf16", "avx512_bf16"})
+
+
+def test_unknown_device_types_are_not_fast():
+    assert bf16_is_fast("meta") is False
+    if not torch.cuda.is_available():
+        assert bf16_is_fast("cuda") is False
+
+
+def test_presets_default_to_auto_and_learner_resolves_it():
+    assert get_pipeline_preset("paper").autocast == "auto"
+    assert get_pipeline_preset("small").autocast == "auto"
+    dt = DecisionTransformer(6, 2, embed_dim=32)
+    learner = Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), autocast="auto")
+    assert learner.autocast is bf16_is_fast("cpu")
+    with pytest.raises(ValueError):
+        Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), autocast="sometimes")

@@ -1,0 +1,62 @@
+"""Whether bf16 autocast pays on this machine: the ``autocast="auto"`` switch of the stages.
+
+bf16 matmuls are fast only on hardware with native bf16 units: AMX or AVX512-BF16 on a CPU
+(measured on an AMX Xeon: about 8x the fp32 matmul rate, twice the training rate of a small
+transformer), a bf16-capable CUDA GPU. Elsewhere PyTorch falls back to slow kernels: measured on
+an AVX2-only AMD EPYC, a 2048 x 2048 bf16 matmul ran at 0.2 GFLOP/s against 82 GFLOP/s in fp32,
+so an always-on autocast made DT pre-training ~100x slower there. Every stage therefore takes
+``autocast=True | False | "auto"``, and ``"auto"`` (the presets' default) turns bf16 on only where
+:func:`bf16_is_fast` says so.
+
+Examples:
+    >>> resolve_autocast(False), resolve_autocast(True)
+    (False, True)
+    >>> resolve_autocast("auto") == bf16_is_fast("cpu")
+    True
+"""
+from __future__ import annotations
+
+import functools
+
+import torch
+
+__all__ = ["bf16_is_fast", "resolve_autocast"]
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+@functools.lru_cache(maxsize=None)
+def bf16_is_fast(device: str = "cpu") -> bool:
+    """``True`` where bf16 matmuls run on native units of ``device`` (a device type string).
+
+    CPU: AMX tiles or AVX512-BF16 (``torch.cpu``'s capability probes, else ``/proc/cpuinfo``);
+    CUDA: ``torch.cuda.is_bf16_supported()``; anything else: ``False``.
+    """
+    device = torch.device(device).type
+    if device == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device != "cpu":
+        return False
+    probes = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported",
+                                                          "_is_avx512_bf16_supported")]
+    if all(p is not None for p in probes):
+        return any(bool(p()) for p in probes)
+    return bool(_cpu_flags() & {"amx_bf16", "avx512_bf16"})
+
+
+def resolve_autocast(autocast: bool | str, device: str | torch.device = "cpu") -> bool:
+    """``autocast`` as a bool: ``True`` / ``False`` as given, ``"auto"``: :func:`bf16_is_fast`."""
+    if isinstance(autocast, bool):
+        return autocast
+    if autocast == "auto":
+        return bf16_is_fast(torch.device(device).type)
+    raise ValueError(f"autocast must be True, False or 'auto', got {autocast!r}")
