@@ -12,7 +12,10 @@ timed round-robin:
 
 * ``collector``: ``collector.rollout()``, the policy in the loop;
 * ``env``: the same batched env alone, ``env.rollout(T)`` with random actions;
-* ``policy``: the same policy alone, called on batches of 20 with the same window bookkeeping.
+* ``policy``: the same policy alone, called on batches of 20 with the same window bookkeeping
+  (and ``policy_fp32``, the policy without autocast, where ``"auto"`` picks bf16).
+
+Episodes are cut to ``EPISODE_LENGTH`` steps (the rates are per step).
 
 Target: ``collector >= 0.7 x min(env, policy)``. A policy call and an env step run one after the
 other, so even with no overhead the collector cannot beat ``1 / (1/env + 1/policy)``
@@ -24,6 +27,7 @@ import torch
 from tensordict import TensorDict
 
 from benchmarks.common import check, interleaved, median
+from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "rollout"
 TARGET = 0.7
@@ -33,6 +37,9 @@ SUITE_FIELDS = ("task", "episode_length", "env_steps_per_s", "policy_steps_per_s
                 "policy_fp32_steps_per_s", "collector_steps_per_s", "sequential_bound",
                 "ratio_vs_min", "skipped")
 SMOKE = dict(num_envs=2, episode_length=4, size=dict(embed_dim=32, n_layers=1, n_heads=1))
+#: steps per timed episode: the rates are per step, and one paper-size policy call costs ~0.4 s in
+#: fp32 on a 2-core AVX2 CPU, so whole 300-step episodes would make this benchmark ~25 minutes
+EPISODE_LENGTH = 60
 
 
 def _policy(suite, env, size: dict | None, autocast: bool | str = "auto"):
@@ -78,17 +85,18 @@ def bench_suite(name: str, smoke: bool, repeats: int, num_envs: int) -> dict:
 
     suite = get_suite(name)
     task = suite.tasks_in("test")[0]
-    length = SMOKE["episode_length"] if smoke else suite.max_episode_steps
+    length = SMOKE["episode_length"] if smoke else min(EPISODE_LENGTH, suite.max_episode_steps)
     env = make_rollout_env(suite, task, num_envs, target_return=100.0, seed=0,
                            max_episode_steps=length)
     policy = _policy(suite, env, SMOKE["size"] if smoke else None)
-    policy_fp32 = _policy(suite, env, SMOKE["size"] if smoke else None, autocast=False)
     collector = make_collector(env, policy, length)
     calls = min(length, 100)
     fns = {"collector": collector.rollout,
            "env": lambda: env.rollout(length, break_when_any_done=False),
-           "policy": _policy_alone(policy, suite, num_envs, calls, length),
-           "policy_fp32": _policy_alone(policy_fp32, suite, num_envs, calls, length)}
+           "policy": _policy_alone(policy, suite, num_envs, calls, length)}
+    if bf16_is_fast("cpu"):  # else "auto" already is fp32: the same contender twice
+        policy_fp32 = _policy(suite, env, SMOKE["size"] if smoke else None, autocast=False)
+        fns["policy_fp32"] = _policy_alone(policy_fp32, suite, num_envs, calls, length)
     try:
         times = interleaved(fns, repeats, warmup=1)
     finally:
@@ -100,7 +108,8 @@ def bench_suite(name: str, smoke: bool, repeats: int, num_envs: int) -> dict:
     per_round = [(steps["collector"] / c) / min(steps["env"] / e, steps["policy"] / p)
                  for c, e, p in zip(times["collector"], times["env"], times["policy"])]
     return {"task": task.name, "episode_length": length, "env_steps_per_s": rate["env"],
-            "policy_steps_per_s": rate["policy"], "policy_fp32_steps_per_s": rate["policy_fp32"],
+            "policy_steps_per_s": rate["policy"],
+            "policy_fp32_steps_per_s": rate.get("policy_fp32", rate["policy"]),
             "collector_steps_per_s": rate["collector"],
             "sequential_bound": 1.0 / (1.0 / rate["env"] + 1.0 / rate["policy"]),
             "ratio_vs_min": median(per_round), "skipped": None}

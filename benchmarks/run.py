@@ -6,6 +6,7 @@ Usage (from the repository root)::
     python -m benchmarks.run --json               # one machine-readable JSON object on stdout
     python -m benchmarks.run --only train_step,mfu
     python -m benchmarks.run --smoke --json       # one tiny iteration of everything (CI)
+    python -m benchmarks.run --save bench.json    # the table, and the JSON object into a file
 
 Every figure is a ratio between two things measured in the same run on the same machine (see
 :mod:`benchmarks.common`); absolute rates are reported beside them for context only.
@@ -76,6 +77,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--only", default=None,
                         help=f"comma-separated benchmarks to run (default: all of {', '.join(BENCHMARKS)})")
+    parser.add_argument("--save", default=None, help="also write the JSON object to this file")
     parser.add_argument("--smoke", action="store_true", help="one tiny iteration of everything")
     parser.add_argument("--repeats", type=int, default=None, help="timed rounds (default: per benchmark)")
     parser.add_argument("--threads", type=int, default=DEFAULT_THREADS, help="torch threads")
@@ -96,10 +98,13 @@ def main(argv=None) -> int:
             res, ok = {"error": traceback.format_exc(), "checks": []}, False
         res["seconds"] = time.perf_counter() - start
         results[name] = res
-    out = {"command": "python -m benchmarks.run " + " ".join(argv if argv is not None else sys.argv[1:]),
-           "smoke": args.smoke, "machine": machine_info(), "benchmarks": results,
-           "all_pass": ok and all(c["pass"] for r in results.values() for c in r["checks"]
-                                  if not c.get("skipped"))}
+        out = {"command": "python -m benchmarks.run " + " ".join(argv if argv is not None else sys.argv[1:]),
+               "smoke": args.smoke, "machine": machine_info(), "benchmarks": results,
+               "all_pass": ok and all(c["pass"] for r in results.values() for c in r["checks"]
+                                      if not c.get("skipped"))}
+        if args.save:  # after every benchmark: an interrupted run keeps what it measured
+            with open(args.save, "w") as f:
+                json.dump(out, f, indent=1, default=str)
     if args.json:
         print(json.dumps(out, indent=1, default=str))
     else:

@@ -17,11 +17,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def smoke() -> dict:
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--smoke", "--json"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=900)
+def smoke(tmp_path_factory) -> dict:
+    saved = tmp_path_factory.mktemp("bench") / "smoke.json"
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--smoke", "--json", "--save",
+                           str(saved)], cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads(proc.stdout)
+    out = json.loads(proc.stdout)
+    assert json.loads(saved.read_text()) == out  # --save writes the same object
+    return out
 
 
 def test_smoke_runs_every_benchmark_without_error(smoke):
