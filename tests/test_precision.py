@@ -34,3 +34,16 @@ def test_presets_default_to_auto_and_learner_resolves_it():
     assert learner.autocast is bf16_is_fast("cpu")
     with pytest.raises(ValueError):
         Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), autocast="sometimes")
+
+
+def test_rollout_context_takes_auto_and_refuses_junk():
+    from tensordict import TensorDict
+
+    from torchrl_hdt.modules import RolloutContext
+
+    actor = make_dt_actor(DecisionTransformer(6, 2, embed_dim=32))
+    td = TensorDict(observation=torch.randn(3, 6), return_to_go=torch.ones(3, 1),
+                    step_count=torch.zeros(3, 1, dtype=torch.long), batch_size=[3])
+    assert RolloutContext(actor, 20, 6, 2, autocast="auto")(td)["action"].shape == (3, 2)
+    with pytest.raises(ValueError, match="autocast must be"):
+        RolloutContext(actor, 20, 6, 2, autocast="bf16")

@@ -174,6 +174,7 @@ class RolloutContext(TensorDictModuleBase):
                  autocast: bool | str = False):
         super().__init__()
         self.actor, self.context, self.obs_dim, self.act_dim = actor, context, obs_dim, act_dim
+        resolve_autocast(autocast)  # a clear error now rather than at the first step
         self.keys, self.exploration, self.autocast = keys, exploration, autocast
         self.in_keys = [keys.observation, keys.return_to_go, keys.step_count]
         self.out_keys = [keys.action]
