@@ -119,3 +119,26 @@ def test_what_each_baseline_fine_tunes(setup, preset, init, n_params):
     td = dataset.episodes("s3_3-g1_1")[:2, :CFG.context].to_tensordict()
     td["mask"] = torch.ones(2, CFG.context, dtype=torch.bool)
     assert adaptation.actor(td)["action_pred"].shape == (2, CFG.context, 2)
+
+
+def test_meta_lfo_imitates_exploration_only_in_successful_episodes(setup, tmp_path, monkeypatch):
+    from torchrl_hdt.collectors.online import OnlineEpisodeBuffer
+
+    suite, dataset, spec, backbone, hypernet = setup
+    demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
+    stored = []
+    extend = OnlineEpisodeBuffer.extend
+    monkeypatch.setattr(OnlineEpisodeBuffer, "extend", lambda self, eps: (stored.append(eps.clone()),
+                                                                           extend(self, eps))[1])
+    # episode 0 of every iteration "succeeds", episode 1 does not
+    monkeypatch.setattr(type(suite), "episode_success", lambda self, r, s: torch.tensor([True, False]))
+    cfg = CFG.replace(imitate_exploration="successful", eps=0.5)
+    meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo, cfg, tmp_path,
+             progress=False)
+    assert len(stored) == CFG.lfo_iterations
+    for eps in stored:
+        assert not eps["explored"][0].any()  # its random actions become targets
+        assert eps["explored"][1].any()  # still masked out of the MSE
+    with pytest.raises(ValueError, match="imitate_exploration"):
+        meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo,
+                 CFG.replace(imitate_exploration="some"), tmp_path / "x", progress=False)

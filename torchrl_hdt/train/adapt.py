@@ -148,6 +148,9 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     """
     if "action" in demo.keys():
         raise ValueError("meta-LfO must not see the demonstration's actions: pass it without 'action'")
+    if cfg.imitate_exploration not in (True, False, "successful"):
+        raise ValueError(f"imitate_exploration must be True, False or 'successful', "
+                         f"got {cfg.imitate_exploration!r}")
     demo = demo_without_actions(demo)
     target_return = float(demo["return_to_go"][0])
     n_envs, horizon = cfg.lfo_episodes_per_iteration, suite.max_episode_steps
@@ -162,7 +165,7 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     collector = make_collector(env, policy, horizon)
     buffer = OnlineEpisodeBuffer(cfg.lfo_iterations * n_envs, horizon)
     loss = ActionMSELoss(adaptation.actor)
-    if not cfg.imitate_exploration:
+    if cfg.imitate_exploration is not True:
         loss.set_keys(mask="target_mask")  # ε-greedy's random actions are context, not targets
     learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo_lr, weight_decay=cfg.weight_decay,
                       grad_clip=cfg.grad_clip, autocast=cfg.autocast)
@@ -175,6 +178,10 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         adaptation.actor.eval()
         data = collector.rollout()
         ok = suite.episode_success(data["next", "reward"], data["next", "success"])
+        if cfg.imitate_exploration == "successful" and "explored" in data.keys():
+            # the random actions of episodes that succeeded become imitation targets
+            explored = data["explored"]
+            data.set("explored", explored & ~ok.reshape(-1, *[1] * (explored.dim() - 1)))
         buffer.extend(data)
         adaptation.actor.train()
         losses = [learner.update(buffer.sample_windows(cfg.lfo_batch_size, cfg.context, generator))

@@ -47,9 +47,10 @@ class PipelineConfig:
     lfo_batch_size: int = 16
     lfo_lr: float = 1e-4
     eps: float = 0.2  #: ε-greedy exploration rate
-    #: also regress on the random actions of ε-greedy steps (the paper's literal reading); off: they
-    #: stay in the context but are no targets (see ``OnlineEpisodeBuffer.sample_windows``)
-    imitate_exploration: bool = False
+    #: regress on the random actions of ε-greedy steps too: True (the paper's literal reading),
+    #: False (they stay in the context but are no targets, see
+    #: ``OnlineEpisodeBuffer.sample_windows``) or "successful" (only in episodes that succeeded)
+    imitate_exploration: bool | str = False
     # evaluation
     eval_episodes: int = 10
     checkpoint_interval: int = 50
@@ -69,7 +70,7 @@ PIPELINE_PRESETS: dict[str, PipelineConfig] = {
         lr=1e-3, warmup_steps=50, pretrain_iterations=60, hypernet_iterations=30,
         updates_per_iteration=10, il_iterations=50, lfo_iterations=5, lfo_episodes_per_iteration=10,
         lfo_updates_per_iteration=10, lfo_batch_size=64, lfo_lr=1e-4, eval_episodes=10,
-        checkpoint_interval=10),
+        checkpoint_interval=10, imitate_exploration="successful"),
     # seconds, for tests
     "tiny": PipelineConfig(
         model="hdt-small", episodes_per_task=2, demos_per_task=1, batch_per_task=2, lr=1e-3,
