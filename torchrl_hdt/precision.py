@@ -5,9 +5,8 @@ bf16 matmuls are fast only on hardware with native bf16 units: AMX or AVX512-BF1
 transformer), a bf16-capable CUDA GPU. Elsewhere PyTorch falls back to slow kernels: measured on
 an AVX2-only AMD EPYC, a 2048 x 2048 bf16 matmul ran at 0.2 GFLOP/s against 82 GFLOP/s in fp32,
 so an always-on autocast made the small preset's DT pre-training 12x slower there (81 s against
-7 s per iteration). Every stage therefore takes
-``autocast=True | False | "auto"``, and ``"auto"`` (the presets' default) turns bf16 on only where
-:func:`bf16_is_fast` says so.
+7 s per iteration). Every stage therefore takes ``autocast=True | False | "auto"``, and
+``"auto"`` (the presets' default) turns bf16 on only where :func:`bf16_is_fast` says so.
 
 Examples:
     >>> resolve_autocast(False), resolve_autocast(True)

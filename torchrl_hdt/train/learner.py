@@ -2,8 +2,8 @@
 
 Holds the optimiser (AdamW over exactly the parameters the stage trains: the whole DT, the
 hypernetwork, the adapters ψ or the prompt), a linear warm-up, gradient clipping and optional bf16
-autocast (``"auto"``: where bf16 is fast, see :mod:`torchrl_hdt.precision`). Parameters outside ``params`` get ``requires_grad=False`` from the caller, so
-no gradient is computed for them.
+autocast (``"auto"``: where bf16 is fast, see :mod:`torchrl_hdt.precision`). Parameters outside
+``params`` get ``requires_grad=False`` from the caller, so no gradient is computed for them.
 """
 from __future__ import annotations
 
