@@ -17,9 +17,9 @@ import numpy as np
 import torch
 from torchrl.record.loggers.csv import CSVLogger
 
-from torchrl_hdt.train import (atomic_save, demo_without_actions, evaluate, get_pipeline_preset,
-                               meta_il, prepare_adaptation)
-from torchrl_hdt.train.pipeline import PipelineArgs, parse_args, run_offline, suite_kwargs
+from torchrl_hdt.train import atomic_save, demo_without_actions, evaluate, meta_il, prepare_adaptation
+from torchrl_hdt.train.pipeline import (PipelineArgs, config_tag, parse_args, pipeline_config, run_offline,
+                                        suite_kwargs)
 from torchrl_hdt.train.report import print_table, save_results
 
 
@@ -42,9 +42,7 @@ def main() -> None:
 
     # configuration
     run_dir = Path(args.run_dir)
-    cfg = get_pipeline_preset(args.preset)
-    if args.model:
-        cfg = cfg.replace(model=args.model)
+    cfg = pipeline_config(args)
     logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
 
     # 1-3. expert data, DT pre-training (Algorithm 3), hypernetwork training (Algorithm 1)
@@ -56,6 +54,7 @@ def main() -> None:
     # 4. meta-IL (Algorithm 4): the adapters start from hypernet(demo WITHOUT actions), then are
     #    fine-tuned on the demonstration's expert actions
     tasks = args.tasks.split(",") if args.tasks else [t.name for t in suite.tasks_in("test")]
+    adapt_dir = run_dir / "adapt-il" / f"{cfg.model}-{args.init}-{config_tag(cfg)}"  # one per setting
     rows = []
     for name in tasks:
         task = suite.task(name)
@@ -63,7 +62,7 @@ def main() -> None:
         target = float(demo["return_to_go"][0])
         per_seed = []
         for seed in args.seeds:
-            out_dir = run_dir / "adapt-il" / f"{cfg.model}-{args.init}" / task.name / f"seed{seed}"
+            out_dir = adapt_dir / task.name / f"seed{seed}"
             if (out_dir / "result.pt").exists():
                 per_seed.append(torch.load(out_dir / "result.pt", weights_only=False))
                 continue
@@ -88,6 +87,7 @@ def main() -> None:
     print_table(rows, f"meta-IL on {args.suite}, {cfg.model} ({args.init} init), preset {args.preset}",
                 columns=(("task", "task"), ("before", "success before"), ("after", "success after")))
     save_results(run_dir / "results_meta_il.json", rows, meta)
+    save_results(adapt_dir / "results.json", rows, meta)  # kept per setting
     log.info("wrote %s in %.0f s", run_dir / "results_meta_il.json", meta["wall_time_s"])
 
 

@@ -22,8 +22,9 @@ from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_hdt.collectors import make_rollout_env
 from torchrl_hdt.train import (atomic_save, data_efficiency, demo_without_actions, evaluate,
-                               first_success, get_pipeline_preset, meta_lfo, prepare_adaptation)
-from torchrl_hdt.train.pipeline import PipelineArgs, arg, parse_args, run_offline, suite_kwargs
+                               first_success, meta_lfo, prepare_adaptation)
+from torchrl_hdt.train.pipeline import (PipelineArgs, arg, config_tag, parse_args, pipeline_config,
+                                        run_offline, suite_kwargs)
 from torchrl_hdt.train.report import print_table, save_plot, save_results
 
 
@@ -48,9 +49,7 @@ def main() -> None:
 
     # configuration
     run_dir = Path(args.run_dir)
-    cfg = get_pipeline_preset(args.preset)
-    if args.model:
-        cfg = cfg.replace(model=args.model)
+    cfg = pipeline_config(args)
     if args.budget:
         cfg = cfg.replace(lfo_iterations=max(1, args.budget // cfg.lfo_episodes_per_iteration))
     logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
@@ -64,6 +63,7 @@ def main() -> None:
 
     # 4. meta-LfO (Algorithm 2) on every test task, from its demonstration WITHOUT actions
     tasks = args.tasks.split(",") if args.tasks else [t.name for t in suite.tasks_in("test")]
+    adapt_dir = run_dir / "adapt" / f"{cfg.model}-{args.init}-{config_tag(cfg)}"  # one per setting
     rows = []
     for name in tasks:
         task = suite.task(name)
@@ -71,7 +71,7 @@ def main() -> None:
         target = float(demo["return_to_go"][0])  # condition on the demonstration's return
         per_seed = []
         for seed in args.seeds:
-            out_dir = run_dir / "adapt" / f"{cfg.model}-{args.init}" / task.name / f"seed{seed}"
+            out_dir = adapt_dir / task.name / f"seed{seed}"
             if (out_dir / "result.pt").exists():  # finished before an interruption
                 per_seed.append(torch.load(out_dir / "result.pt", weights_only=False))
                 continue
@@ -103,6 +103,7 @@ def main() -> None:
             "config": cfg.to_dict(), "wall_time_s": round(time.perf_counter() - tic, 1)}
     print_table(rows, title=f"meta-LfO on {args.suite}, {cfg.model} ({args.init} init), preset {args.preset}")
     save_results(run_dir / "results.json", rows, meta)
+    save_results(adapt_dir / "results.json", rows, meta)  # kept per setting
     save_plot(run_dir / "success_vs_episodes.png", rows, f"meta-LfO on {args.suite}, {cfg.model}")
     log.info("wrote %s and %s in %.0f s", run_dir / "results.json", run_dir / "success_vs_episodes.png",
              meta["wall_time_s"])

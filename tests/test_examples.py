@@ -54,3 +54,18 @@ def test_meta_il_end_to_end(lfo_run):
 def test_bad_flags_fail_clearly(tmp_path):
     proc = run("meta_lfo.py", tmp_path, "--suite", "no-such-suite")
     assert proc.returncode != 0 and "unknown suite" in proc.stderr
+
+
+def test_set_changes_a_setting_in_its_own_directory(lfo_run):
+    run_dir, _ = lfo_run
+    proc = run("meta_lfo.py", run_dir, "--set", "lfo_iterations=3", "eps=0.5")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["meta"]["config"]["eps"] == 0.5
+    assert len(results["tasks"][0]["seeds"][0]["curve"]) == 3  # not the 2-iteration result reused
+    assert len(list((run_dir / "adapt").glob("*/results.json"))) == 2  # the default's and this one
+
+
+def test_set_refuses_unknown_settings(tmp_path):
+    proc = run("meta_lfo.py", tmp_path, "--set", "no_such_setting=1")
+    assert proc.returncode != 0 and "unknown setting 'no_such_setting'" in proc.stderr

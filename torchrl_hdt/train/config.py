@@ -10,7 +10,8 @@ Examples:
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+import json
+from dataclasses import asdict, dataclass, fields, replace
 
 __all__ = ["PipelineConfig", "PIPELINE_PRESETS", "get_pipeline_preset"]
 
@@ -60,6 +61,37 @@ class PipelineConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def override(self, assignments: list[str] | tuple[str, ...]) -> "PipelineConfig":
+        """A copy with ``"key=value"`` assignments applied (the examples' ``--set``); values are
+        read as JSON (``1e-3``, ``50``, ``true``) and fall back to plain strings (``hdt-small``).
+
+        Examples:
+            >>> cfg = PIPELINE_PRESETS["small"].override(["lfo_lr=1e-3", "lfo_updates_per_iteration=40"])
+            >>> cfg.lfo_lr, cfg.lfo_updates_per_iteration
+            (0.001, 40)
+        """
+        types = {f.name: f.type for f in fields(self)}
+        changes = {}
+        for item in assignments:
+            key, sep, text = item.partition("=")
+            key = key.strip().replace("-", "_")
+            if not sep:
+                raise ValueError(f"expected key=value, got {item!r}")
+            if key not in types:
+                raise ValueError(f"unknown setting {key!r}; available: {', '.join(types)}")
+            try:
+                value = text if types[key] == "str" else json.loads(text)
+            except json.JSONDecodeError:
+                value = text
+            current = getattr(self, key)
+            if isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if "str" not in types[key] and type(value) is not type(current) and not (
+                    "bool" in types[key] and isinstance(value, bool)):
+                raise ValueError(f"{key} takes a {types[key]}, got {text!r}")
+            changes[key] = value
+        return self.replace(**changes)
 
 
 PIPELINE_PRESETS: dict[str, PipelineConfig] = {

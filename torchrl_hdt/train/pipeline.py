@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,12 +20,12 @@ from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.presets import build_model, get_preset
-from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
 from torchrl_hdt.train.hypernet import train_hypernetwork
 from torchrl_hdt.train.offline import set_normalization
 from torchrl_hdt.train.pretrain import pretrain_dt
 
-__all__ = ["arg", "parse_args", "PipelineArgs", "suite_kwargs", "Offline", "run_offline"]
+__all__ = ["arg", "parse_args", "PipelineArgs", "pipeline_config", "config_tag", "suite_kwargs", "Offline", "run_offline"]
 
 
 def arg(default: Any, help: str):
@@ -67,6 +68,22 @@ class PipelineArgs:
     workers: int = arg(2, "expert data collection processes")
     threads: int = arg(2, "torch intra-op threads")
     seed: int = arg(0, "seed of data collection and offline training")
+    set: list = arg([], "settings of the preset to change, KEY=VALUE ... (e.g. lfo_lr=1e-3; "
+                        "the fields of torchrl_hdt.train.PipelineConfig)")
+
+
+def pipeline_config(args) -> PipelineConfig:
+    """The examples' configuration: the ``--preset``, its ``--model`` replaced, then ``--set``."""
+    cfg = get_pipeline_preset(args.preset)
+    if args.model:
+        cfg = cfg.replace(model=args.model)
+    return cfg.override(args.set)
+
+
+def config_tag(cfg: PipelineConfig) -> str:
+    """Eight hex digits naming a configuration: adaptation results of different settings (``--set``,
+    ``--budget``) go to different directories of one run, and the same settings resume."""
+    return hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
 
 
 def suite_kwargs(args) -> dict:
