@@ -142,3 +142,32 @@ def test_meta_lfo_imitates_exploration_only_in_successful_episodes(setup, tmp_pa
     with pytest.raises(ValueError, match="imitate_exploration"):
         meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo,
                  CFG.replace(imitate_exploration="some"), tmp_path / "x", progress=False)
+
+
+@pytest.mark.parametrize("succeeded, updates", [([False, False], 0),
+                                                ([False, True], CFG.lfo_updates_per_iteration)])
+def test_meta_lfo_trains_only_on_successful_episodes(setup, tmp_path, monkeypatch, succeeded, updates):
+    from torchrl_hdt.collectors.online import OnlineEpisodeBuffer
+
+    suite, dataset, spec, backbone, hypernet = setup
+    demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
+    drawn = []
+    sample = OnlineEpisodeBuffer.sample_windows
+    monkeypatch.setattr(OnlineEpisodeBuffer, "sample_windows",
+                        lambda self, *a: (drawn.append(a[-1].clone()), sample(self, *a))[1])
+    monkeypatch.setattr(type(suite), "episode_success",
+                        lambda self, r, s: torch.tensor(succeeded).repeat(r.shape[0] // 2))
+    adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
+    before = snapshot(adaptation.trained)
+    out = meta_lfo(adaptation, suite, TEST_TASK, demo, CFG.replace(lfo_train_on="successful"), tmp_path,
+                   progress=False)
+    assert [h["updates"] for h in out["history"]] == [updates] * CFG.lfo_iterations
+    assert len(drawn) == updates * CFG.lfo_iterations
+    for where in drawn:  # only the episodes flagged successful, never a failed one
+        assert torch.equal(where, torch.tensor(succeeded).repeat(where.numel() // 2))
+    after = snapshot(adaptation.trained)[0]
+    changed = any(not torch.equal(before[0][k], after[k]) for k in after)
+    assert changed == (updates > 0)
+    with pytest.raises(ValueError, match="lfo_train_on"):
+        meta_lfo(adaptation, suite, TEST_TASK, demo, CFG.replace(lfo_train_on="best"), tmp_path / "x",
+                 progress=False)

@@ -57,6 +57,21 @@ def test_buffer_windows_and_capacity():
         buffer.extend(episodes(2, t=5))
 
 
+def test_windows_come_only_from_the_flagged_episodes():
+    buffer = OnlineEpisodeBuffer(capacity=4, episode_length=6)
+    eps = episodes(3)
+    eps["observation"] = torch.arange(3.0)[:, None, None].expand(3, 6, 4).clone()  # episode id
+    buffer.extend(eps)
+    w = buffer.sample_windows(200, 3, torch.Generator().manual_seed(0),
+                              where=torch.tensor([False, True, True]))
+    seen = set(w["observation"][w["mask"]][:, 0].tolist())
+    assert seen == {1.0, 2.0}
+    with pytest.raises(RuntimeError, match="no stored episode"):
+        buffer.sample_windows(2, 3, where=torch.zeros(3, dtype=torch.bool))
+    with pytest.raises(ValueError, match="bool \\[3\\]"):
+        buffer.sample_windows(2, 3, where=torch.ones(4, dtype=torch.bool))
+
+
 def test_explored_steps_are_context_but_not_targets():
     buffer = OnlineEpisodeBuffer(capacity=4, episode_length=6)
     eps = episodes(2)

@@ -163,9 +163,10 @@ class OnlineEpisodeBuffer:
         """Every stored episode ``[E, T]``."""
         return self.buffer.storage[: len(self.buffer)]
 
-    def sample_windows(self, batch_size: int, context: int,
-                       generator: torch.Generator | None = None) -> TensorDict:
-        """``batch_size`` left-padded windows of ``context`` steps, uniform over stored steps.
+    def sample_windows(self, batch_size: int, context: int, generator: torch.Generator | None = None,
+                       where: torch.Tensor | None = None) -> TensorDict:
+        """``batch_size`` left-padded windows of ``context`` steps, uniform over stored steps (of the
+        episodes flagged by ``where``, a bool ``[len(self)]``, if given: e.g. the successful ones).
 
         Besides the DT's inputs, windows carry ``"target_mask"``: valid steps whose action came from
         the policy (not from ε-greedy exploration). Random actions stay in the context (they were
@@ -175,7 +176,16 @@ class OnlineEpisodeBuffer:
         """
         if len(self) == 0:
             raise RuntimeError("the buffer is empty: collect episodes first")
-        episode = torch.randint(len(self), (batch_size,), generator=generator)
+        if where is None:
+            episode = torch.randint(len(self), (batch_size,), generator=generator)
+        else:
+            if where.shape != (len(self),):
+                raise ValueError(f"where must be a bool [{len(self)}] over stored episodes, "
+                                 f"got {tuple(where.shape)}")
+            pool = where.nonzero().squeeze(-1)
+            if pool.numel() == 0:
+                raise RuntimeError("no stored episode is flagged by `where`")
+            episode = pool[torch.randint(pool.numel(), (batch_size,), generator=generator)]
         end = torch.randint(self.episode_length, (batch_size,), generator=generator)
         keys = [k for k in ("observation", "action", "return_to_go", "explored") if k in self.episodes.keys()]
         windows = gather_windows(self.episodes.select(*keys), episode, end, context)

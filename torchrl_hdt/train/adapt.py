@@ -151,6 +151,8 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     if cfg.imitate_exploration not in (True, False, "successful"):
         raise ValueError(f"imitate_exploration must be True, False or 'successful', "
                          f"got {cfg.imitate_exploration!r}")
+    if cfg.lfo_train_on not in ("all", "successful"):
+        raise ValueError(f"lfo_train_on must be 'all' or 'successful', got {cfg.lfo_train_on!r}")
     demo = demo_without_actions(demo)
     target_return = float(demo["return_to_go"][0])
     n_envs, horizon = cfg.lfo_episodes_per_iteration, suite.max_episode_steps
@@ -183,13 +185,18 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
             explored = data["explored"]
             data.set("explored", explored & ~ok.reshape(-1, *[1] * (explored.dim() - 1)))
         buffer.extend(data)
+        where, updates = None, cfg.lfo_updates_per_iteration
+        if cfg.lfo_train_on == "successful":
+            stored = buffer.episodes
+            where = suite.episode_success(stored["next", "reward"], stored["next", "success"]).reshape(-1)
+            updates = updates if where.any() else 0
         adaptation.actor.train()
-        losses = [learner.update(buffer.sample_windows(cfg.lfo_batch_size, cfg.context, generator))
-                  for _ in range(cfg.lfo_updates_per_iteration)]
+        losses = [learner.update(buffer.sample_windows(cfg.lfo_batch_size, cfg.context, generator, where))
+                  for _ in range(updates)]
         return {"success_rate": ok.float().mean().item(),
                 "return": data["next", "reward"].sum((-2, -1)).mean().item(),
-                "loss": sum(losses) / max(1, len(losses)), "episodes": (it + 1) * n_envs,
-                "success": ok.tolist()}
+                "loss": sum(losses) / max(1, len(losses)), "updates": len(losses),
+                "episodes": (it + 1) * n_envs, "success": ok.tolist()}
 
     torch.manual_seed(seed)
     state = {"trained": adaptation.trained, "learner": learner, "buffer": buffer,

@@ -52,6 +52,9 @@ class PipelineConfig:
     #: False (they stay in the context but are no targets, see
     #: ``OnlineEpisodeBuffer.sample_windows``) or "successful" (only in episodes that succeeded)
     imitate_exploration: bool | str = False
+    #: which collected episodes the adapters learn from: "all" (the paper's) or "successful"
+    #: (only episodes that met the success criterion; no update while there is none)
+    lfo_train_on: str = "all"
     # evaluation
     eval_episodes: int = 10
     checkpoint_interval: int = 50
