@@ -57,6 +57,14 @@ def test_finished_stage_is_a_noop_and_loads_the_final_state(tmp_path):
     assert Stage("fit", tmp_path, 7).done
 
 
+def test_more_iterations_extend_a_finished_stage_and_fewer_are_refused(tmp_path):
+    run(tmp_path)
+    _, out, calls = run(tmp_path, iterations=9)  # e.g. --set pretrain_iterations=... raised
+    assert calls == [7, 8] and out["iteration"] == 9 and len(out["history"]) == 9
+    with pytest.raises(ValueError, match="9 iterations of fit, more than the 5 asked for"):
+        run(tmp_path, iterations=5)
+
+
 def test_atomic_save_leaves_no_partial_file(tmp_path, monkeypatch):
     path = tmp_path / "x.pt"
     atomic_save({"a": 1}, path)

@@ -131,6 +131,9 @@ class Stage:
         start, history = 0, []
         if self.path.exists():
             start, history = self._load(state)
+            if start > self.iterations:  # resuming would silently hand back a longer-trained state
+                raise ValueError(f"{self.path} holds {start} iterations of {self.name}, more than the "
+                                 f"{self.iterations} asked for; use another directory or delete it")
             log.info("%s: resuming from iteration %d/%d (%s)", self.name, start, self.iterations, self.path)
         resumed_from = start
         if start >= self.iterations:
