@@ -104,8 +104,8 @@ PIPELINE_PRESETS: dict[str, PipelineConfig] = {
         model="hdt-small", episodes_per_task=10, demos_per_task=1, batch_per_task=4,
         lr=1e-3, warmup_steps=50, pretrain_iterations=60, hypernet_iterations=30,
         updates_per_iteration=10, il_iterations=50, lfo_iterations=5, lfo_episodes_per_iteration=10,
-        lfo_updates_per_iteration=10, lfo_batch_size=64, lfo_lr=1e-4, eval_episodes=10,
-        checkpoint_interval=10, imitate_exploration="successful"),
+        lfo_updates_per_iteration=20, lfo_batch_size=64, lfo_lr=1e-3, eval_episodes=10,
+        checkpoint_interval=10, imitate_exploration="successful", lfo_train_on="successful"),
     # seconds, for tests
     "tiny": PipelineConfig(
         model="hdt-small", episodes_per_task=2, demos_per_task=1, batch_per_task=2, lr=1e-3,
