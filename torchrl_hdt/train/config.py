@@ -99,7 +99,7 @@ class PipelineConfig:
 
 PIPELINE_PRESETS: dict[str, PipelineConfig] = {
     "paper": PipelineConfig(),
-    # about 20 minutes end to end on a 2-core CPU for PointMaze (see README for the measured time)
+    # about 23 minutes end to end on a 2-core CPU for PointMaze (see README for the measured time)
     "small": PipelineConfig(
         model="hdt-small", episodes_per_task=10, demos_per_task=1, batch_per_task=4,
         lr=1e-3, warmup_steps=50, pretrain_iterations=60, hypernet_iterations=30,
