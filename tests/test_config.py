@@ -16,14 +16,15 @@ def test_unknown_preset():
 
 
 def test_override_parses_by_field_type():
+    lr = PIPELINE_PRESETS["small"].lfo_lr
     cfg = PIPELINE_PRESETS["small"].override(
-        ["lfo_lr=1e-3", "lfo_updates_per_iteration=40", "eps=0", "model=hdt", "autocast=false",
+        ["lfo_lr=3e-3", "lfo_updates_per_iteration=40", "eps=0", "model=hdt", "autocast=false",
          "imitate_exploration=successful"])
-    assert cfg.lfo_lr == 1e-3 and isinstance(cfg.lfo_lr, float)
+    assert cfg.lfo_lr == 3e-3 and isinstance(cfg.lfo_lr, float)
     assert cfg.lfo_updates_per_iteration == 40
     assert cfg.eps == 0.0 and isinstance(cfg.eps, float)
     assert cfg.model == "hdt" and cfg.autocast is False and cfg.imitate_exploration == "successful"
-    assert PIPELINE_PRESETS["small"].lfo_lr != 1e-3  # presets are not changed
+    assert PIPELINE_PRESETS["small"].lfo_lr == lr != 3e-3  # the preset itself is not changed
 
 
 @pytest.mark.parametrize("item, match", [
