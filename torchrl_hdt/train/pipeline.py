@@ -25,7 +25,8 @@ from torchrl_hdt.train.hypernet import train_hypernetwork
 from torchrl_hdt.train.offline import set_normalization
 from torchrl_hdt.train.pretrain import pretrain_dt
 
-__all__ = ["arg", "parse_args", "PipelineArgs", "pipeline_config", "config_tag", "suite_kwargs", "Offline", "run_offline"]
+__all__ = ["arg", "parse_args", "PipelineArgs", "pipeline_config", "config_tag", "suite_kwargs", "Offline",
+           "run_offline"]
 
 
 def arg(default: Any, help: str):
