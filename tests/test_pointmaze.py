@@ -221,3 +221,13 @@ def test_batched_env_matches_single_envs_episode_by_episode():
         torch.testing.assert_close(out["next", "reward"][i], ref["next", "reward"])
     with pytest.raises(ValueError):
         seed_episodes(batched, [1, 2])
+
+
+def test_envs_leave_no_temporary_xml(suite, tmp_path, monkeypatch):
+    # gymnasium-robotics writes one maze XML per env into the temp dir and never deletes it
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    env = suite.make_env(0, num_envs=3, seed=0)
+    env.rollout(5)
+    env.close()
+    assert list(tmp_path.iterdir()) == []

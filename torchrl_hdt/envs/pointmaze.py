@@ -23,6 +23,7 @@ controller, which is the same idea (waypoints from a grid search, then a PD cont
 from __future__ import annotations
 
 import functools
+import os
 from collections import deque
 from typing import Any, Sequence
 
@@ -294,6 +295,11 @@ class PointMazeSuite(Suite):
 
 def _make_gym(start, goal, observable: bool, steps: int) -> gym.Env:
     env = gym.make("PointMaze_Medium-v3", continuing_task=True, reset_target=False, max_episode_steps=steps)
+    # gymnasium-robotics writes the maze's MuJoCo XML to a new temporary file per env and never
+    # deletes it; the model is loaded by now, so the file can go
+    xml = getattr(env.unwrapped, "tmp_xml_file_path", None)
+    if xml is not None and os.path.exists(xml):
+        os.remove(xml)
     return PointMazeTaskWrapper(env, start, goal, observable)
 
 
