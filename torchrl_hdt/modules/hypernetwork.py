@@ -101,24 +101,20 @@ class HyperNetwork(nn.Module):
         n, h = observation.shape[:2]
         obs, rtg = self.normalizer(observation, return_to_go)
         t = self.embed_timestep(timestep.reshape(n, h, 1).float() / self.max_timestep)
-        e_s = self.embed_state(obs) + t
-        e_r = self.embed_return(rtg) + t
-        e_l = self.embed_layer(self.layer_ids)  # [L, e]
-        e = torch.cat([e_s, e_r], dim=-1)[:, None] + e_l.repeat(1, 2)[None, :, None]  # [N, L, H, 2e]
-        e = e.reshape(n * self.n_layers, h, -1).transpose(1, 2)  # [N L, 2e, H]
-        valid = None
-        if mask is not None:
-            valid = mask.reshape(n, 1, 1, h).expand(n, self.n_layers, 1, h).reshape(n * self.n_layers, 1, h)
-            valid = valid.to(e.dtype)
-            e = e * valid
-        z = F.gelu(self.conv1(e))
-        if valid is not None:
-            z = z * valid
-        z = self.conv2(z)
-        if valid is None:
-            z = z.mean(-1)
-        else:
-            z = (z * valid).sum(-1) / valid.sum(-1).clamp_min(1.0)
+        e = torch.cat([self.embed_state(obs) + t, self.embed_return(rtg) + t], dim=-1)  # [N, H, 2e]
+        valid = (torch.ones(n, 1, h, dtype=e.dtype, device=e.device) if mask is None
+                 else mask.reshape(n, 1, h).to(e.dtype))
+        # Conv(e + e_l) = Conv(e) + Conv_without_bias(e_l): the layer embedding is constant over
+        # time, so its term is the convolution of the mask with one vector per kernel tap, and
+        # the expensive convolution of the demo runs once instead of once per layer (exact)
+        base = self.conv1(e.transpose(1, 2) * valid)  # [N, z, H]
+        e_l = self.embed_layer(self.layer_ids).repeat(1, 2)  # [L, 2e]
+        taps = torch.einsum("zck,lc->lzk", self.conv1.weight, e_l)  # [L, z, k]
+        layer = F.conv1d(valid, taps.reshape(-1, 1, taps.shape[-1]), padding=self.conv1.padding)
+        z = base[:, None] + layer.reshape(n, self.n_layers, -1, h)  # [N, L, z, H]
+        z = F.gelu(z) * valid[:, None]
+        z = self.conv2(z.reshape(n * self.n_layers, -1, h)).reshape(n, self.n_layers, -1, h)
+        z = (z * valid[:, None]).sum(-1) / valid[:, None].sum(-1).clamp_min(1.0)
         return z.reshape(n, self.n_layers, -1)
 
     def forward(self, observation: torch.Tensor, return_to_go: torch.Tensor, timestep: torch.Tensor,
