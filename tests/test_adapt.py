@@ -171,3 +171,38 @@ def test_meta_lfo_trains_only_on_successful_episodes(setup, tmp_path, monkeypatc
     with pytest.raises(ValueError, match="lfo_train_on"):
         meta_lfo(adaptation, suite, TEST_TASK, demo, CFG.replace(lfo_train_on="best"), tmp_path / "x",
                  progress=False)
+
+
+def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_policy(
+        setup, tmp_path, monkeypatch):
+    from torchrl_hdt.collectors.online import OnlineEpisodeBuffer
+
+    suite, dataset, spec, backbone, hypernet = setup
+    demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
+    returns = iter([[5.0, 3.0, 7.0], [2.0, 2.0, 1.0], [9.0, 4.0, 9.0]])  # env 0: greedy
+    explored, drawn = [], []
+    extend, sample = OnlineEpisodeBuffer.extend, OnlineEpisodeBuffer.sample_windows
+
+    def fake_extend(self, episodes):  # episodes whose returns are known
+        reward = torch.zeros_like(episodes["next", "reward"])
+        reward[:, 0, 0] = torch.tensor(next(returns))
+        episodes.set(("next", "reward"), reward)
+        explored.append(episodes["explored"].reshape(3, -1).any(-1))
+        extend(self, episodes)
+
+    monkeypatch.setattr(OnlineEpisodeBuffer, "extend", fake_extend)
+    monkeypatch.setattr(OnlineEpisodeBuffer, "sample_windows",
+                        lambda self, *a: (drawn.append(a[-1].clone()), sample(self, *a))[1])
+    monkeypatch.setattr(type(suite), "episode_success", lambda self, r, s: torch.ones(r.shape[0], dtype=torch.bool))
+    cfg = CFG.replace(lfo_train_on="improving", lfo_episodes_per_iteration=3, lfo_greedy_episodes=1)
+    out = meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo, cfg,
+                   tmp_path, progress=False)
+    assert [h["greedy_return"] for h in out["history"]] == [5.0, 2.0, 9.0]
+    assert [e[0].item() for e in explored] == [False] * 3  # the greedy env never explores
+    expected = [[1, 0, 1], [1, 1, 1, 1, 1, 0], [0, 0, 0, 0, 0, 0, 1, 0, 1]]
+    n = cfg.lfo_updates_per_iteration
+    assert [w.int().tolist() for w in drawn] == [e for e in expected for _ in range(n)]
+    for bad in (dict(lfo_greedy_episodes=0), dict(lfo_greedy_episodes=3)):
+        with pytest.raises(ValueError, match="lfo_greedy_episodes"):
+            meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo,
+                     cfg.replace(**bad), tmp_path / "x", progress=False)

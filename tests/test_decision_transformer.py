@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from torchrl_hdt.modules import DecisionTransformer, inject_adapters
+from torchrl_hdt.modules import DecisionTransformer, inject_adapters, predict_last_step
 
 OBS, ACT = 6, 2
 
@@ -154,3 +154,25 @@ def test_gradients_reach_every_parameter():
     model(*inputs((4,))).pow(2).sum().backward()
     for name, p in model.named_parameters():
         assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+@pytest.mark.parametrize("n_layers", [0, 1, 3])
+@pytest.mark.parametrize("extra", ["none", "adapter", "ia3", "prompt"])
+def test_predict_last_step_is_the_last_row_of_the_full_output(n_layers, extra):
+    torch.manual_seed(0)
+    model = dt(n_layers=n_layers, prompt_length=5 if extra == "prompt" else 0)
+    if extra in ("adapter", "ia3") and n_layers:
+        inject_adapters(model, extra, 4, init="random")
+    obs, act, rtg, t = inputs((3,), k=9)
+    mask = torch.ones(3, 9, dtype=torch.bool)
+    mask[1, :4] = False  # a left-padded window
+    kw = {}
+    if extra == "prompt":
+        kw["prompt"] = {"observation": torch.randn(3, 5, OBS), "return_to_go": torch.rand(3, 5, 1),
+                        "timestep": torch.arange(5).expand(3, 5), "mask": torch.ones(3, 5, dtype=torch.bool)}
+    full = model(obs, act, rtg, t, mask, **kw)
+    with predict_last_step(model):
+        last = model(obs, act, rtg, t, mask, **kw)
+    assert not model.last_step_only  # restored
+    assert last.shape == (3, 1, ACT)
+    torch.testing.assert_close(last[:, 0], full[:, -1], rtol=1e-5, atol=1e-6)

@@ -23,6 +23,19 @@ def test_epsilon_greedy_is_seeded():
     assert torch.equal(a, b)
 
 
+def test_epsilon_greedy_per_env_rates():
+    explore = EpsilonGreedy([0.0, 0.0, 0.5, 1.0], seed=0)
+    changed = torch.stack([
+        explore(TensorDict(action=torch.zeros(4, 2), batch_size=[4]))["explored"].squeeze(-1)
+        for _ in range(2000)]).float().mean(0)
+    assert changed[:2].tolist() == [0.0, 0.0] and abs(changed[2].item() - 0.5) < 0.05
+    assert changed[3].item() == 1.0
+    with pytest.raises(ValueError, match="per-env"):
+        explore(TensorDict(action=torch.zeros(3, 2), batch_size=[3]))
+    with pytest.raises(ValueError):
+        EpsilonGreedy([0.1, -0.1])
+
+
 def episodes(e=3, t=6):
     done = torch.zeros(e, t, 1, dtype=torch.bool)
     done[:, -1] = True

@@ -40,7 +40,8 @@ class EpsilonGreedy(TensorDictModuleBase):
     bool ``[..., 1]``) so that training can leave random actions out of the imitation targets.
 
     Args:
-        eps: exploration rate ε (paper: 0.2).
+        eps: exploration rate ε (paper: 0.2); a 1-D sequence gives every env of the batch its own
+            rate (e.g. ``[0.0, 0.2, 0.2]``: the first env runs greedily).
         low, high: action bounds (scalars or tensors).
         action_key: where the action is.
         explored_key: where the exploration flags go.
@@ -58,9 +59,10 @@ class EpsilonGreedy(TensorDictModuleBase):
     def __init__(self, eps: float, low=-1.0, high=1.0, action_key: str = "action",
                  explored_key: str = "explored", seed: int = 0):
         super().__init__()
-        if not 0.0 <= eps <= 1.0:
-            raise ValueError(f"eps must be in [0, 1], got {eps}")
-        self.eps, self.action_key, self.explored_key = eps, action_key, explored_key
+        rates = torch.as_tensor(eps, dtype=torch.float32)
+        if rates.dim() > 1 or not bool(((rates >= 0) & (rates <= 1)).all()):
+            raise ValueError(f"eps must be a rate in [0, 1] or a 1-D sequence of them, got {eps}")
+        self.eps, self.action_key, self.explored_key = rates, action_key, explored_key
         self.low, self.high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
         self.in_keys = [action_key]
         self.out_keys = [action_key, explored_key]
@@ -73,7 +75,10 @@ class EpsilonGreedy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(self.action_key)
         batch = action.shape[:-1]
-        if self.eps == 0.0:
+        if self.eps.dim() and self.eps.shape[0] != batch[-1:].numel():
+            raise ValueError(f"{self.eps.shape[0]} per-env exploration rates for a batch of "
+                             f"{tuple(batch)} actions")
+        if not bool(self.eps.any()):
             explore = torch.zeros(batch, dtype=torch.bool)
         else:
             explore = torch.rand(batch, generator=self.generator) < self.eps

@@ -17,10 +17,10 @@ task (train and test), ``--demos`` noise-free demonstrations. The layout is desc
   generator: a task's data does not depend on which worker collects it, in which order, or on
   earlier interruptions. (A TorchRL ``SerialEnv`` of 10 envs was measured only ~20% faster than one
   env on PointMaze; the vector env removes TorchRL's per-env step overhead.)
-* ``--workers W`` runs tasks in ``W`` spawned processes (``concurrent.futures``, so a crashed worker
-  is an error, not a hang); each worker writes whole task parts atomically. A script calling
-  ``collect(..., workers=W > 1)`` must guard it with ``if __name__ == "__main__":`` (spawn
-  re-imports the main module).
+* ``--workers W`` runs tasks in ``W`` processes (``concurrent.futures``, so a crashed worker is an
+  error, not a hang; forked on Linux, spawned elsewhere); each worker writes whole task parts
+  atomically. A script calling ``collect(..., workers=W > 1)`` should guard it with
+  ``if __name__ == "__main__":`` (where workers are spawned, they re-import the main module).
 * Resumable: re-running the same command skips the complete task parts and collects the rest;
   re-running with other settings on an existing directory is an error unless ``--overwrite``.
   Run one collection per directory at a time.
@@ -49,6 +49,7 @@ import json
 import multiprocessing as mp
 import queue
 import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -165,14 +166,22 @@ def _collect_task(job: dict) -> int:
     return steps
 
 
+def _start_method() -> str:
+    """``fork`` on Linux: a worker inherits the imported modules instead of importing torch,
+    TorchRL and the simulator anew (~6 s each, measured); it runs one torch thread and never
+    touches state of the parent's threads. ``spawn`` elsewhere (macOS, Windows)."""
+    return "fork" if sys.platform.startswith("linux") else "spawn"
+
+
 def _run_jobs(jobs: list[dict], workers: int, bar: tqdm) -> int:
     global _progress
     if workers <= 1:
         _progress = bar.update
         return sum(_collect_task(job) for job in jobs)
-    progress_queue = mp.get_context("spawn").Queue()
+    ctx = mp.get_context(_start_method())
+    progress_queue = ctx.Queue()
     steps = 0
-    with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+    with cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                                 initargs=(progress_queue,)) as pool:
         pending = {pool.submit(_collect_task, job) for job in jobs}
         try:

@@ -15,7 +15,11 @@ from torchrl_hdt.modules.adapters import (
     freeze_all_but_adapters,
     inject_adapters,
 )
-from torchrl_hdt.modules.decision_transformer import DecisionTransformer, DecisionTransformerBlock
+from torchrl_hdt.modules.decision_transformer import (
+    DecisionTransformer,
+    DecisionTransformerBlock,
+    predict_last_step,
+)
 from torchrl_hdt.modules.hypernetwork import HyperNetwork
 from torchrl_hdt.modules.normalization import StateNormalizer
 from torchrl_hdt.modules.prompt import PromptEmbedding, PromptTuner

@@ -21,6 +21,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
+from torchrl_hdt.modules.decision_transformer import predict_last_step
 from torchrl_hdt.precision import resolve_autocast
 
 __all__ = ["ActorKeys", "HyperNetworkModule", "make_dt_actor", "make_hdt_actor", "make_pdt_actor",
@@ -216,7 +217,8 @@ class RolloutContext(TensorDictModuleBase):
         hist = torch.cat([hist[:, 1:], step.unsqueeze(1)], dim=1)
         with torch.autocast(obs.device.type, torch.bfloat16,
                             enabled=resolve_autocast(self.autocast, obs.device)):
-            pred = self.actor(_window_td(hist))
+            with predict_last_step(self.actor):  # the last step's action is the only one read
+                pred = self.actor(_window_td(hist))
         action = pred.get(keys.action_pred)[:, -1].float()
         tensordict.set(keys.action, action.reshape(*batch, self.act_dim))
         if self.exploration is not None:

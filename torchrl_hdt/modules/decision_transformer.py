@@ -20,7 +20,8 @@ Speed choices, each measured on a 2-core CPU (``benchmarks/``, ``BENCHMARKS.md``
 the function computed, only float rounding and which (equally distributed) dropout masks are drawn:
 
 * the last block computes queries, projections and MLP for the state tokens only (the only
-  outputs read): ~13-18% fewer matmul FLOPs;
+  outputs read): ~13-18% fewer matmul FLOPs; in rollouts (:func:`predict_last_step`), for the
+  last state token only, and the last action token (seen by no prediction) is dropped;
 * the attention bias (causal + padding) is built once per forward, not per block;
 * training attention is ``baddbmm`` -> fp32 softmax -> dropout -> ``bmm`` on heads split in one
   copy (SDPA has no CPU kernel with dropout, and its flash backward was several times slower);
@@ -33,7 +34,8 @@ the function computed, only float rounding and which (equally distributed) dropo
 """
 from __future__ import annotations
 
-from typing import Mapping
+from contextlib import contextmanager
+from typing import Iterator, Mapping
 
 import torch
 from torch import nn
@@ -42,7 +44,8 @@ from torch.nn import functional as F
 from torchrl_hdt.modules.adapters import adapter_delta, ia3_scale
 from torchrl_hdt.modules.normalization import StateNormalizer
 
-__all__ = ["DecisionTransformer", "DecisionTransformerBlock", "attention", "dropout"]
+__all__ = ["DecisionTransformer", "DecisionTransformerBlock", "attention", "dropout",
+           "predict_last_step"]
 
 
 class DecisionTransformerBlock(nn.Module):
@@ -141,7 +144,8 @@ class DecisionTransformer(nn.Module):
         prompt: optional ``{observation: [*B, P, obs], return_to_go, timestep, mask}`` (Prompt-DT).
 
     Returns:
-        ``[*B, K, act_dim]`` predicted actions.
+        ``[*B, K, act_dim]`` predicted actions (``[*B, 1, act_dim]``, the last step's only, inside
+        :func:`predict_last_step`).
 
     Examples:
         >>> import torch
@@ -174,6 +178,7 @@ class DecisionTransformer(nn.Module):
 
             self.prompt_embed = PromptEmbedding(obs_dim, embed_dim, prompt_length)
         self.normalizer = StateNormalizer(obs_dim)
+        self.last_step_only = False  #: set by :func:`predict_last_step`
         self.apply(_init_weights)
 
     # -- forward -------------------------------------------------------------------------------
@@ -199,6 +204,10 @@ class DecisionTransformer(nn.Module):
                               self.embed_action(action.reshape(n, k, -1)) + te], dim=2)
         tokens = tokens.reshape(n, 3 * k, self.hidden_dim)
         token_mask = None if mask is None else mask.reshape(n, k).repeat_interleave(3, dim=1)
+        last = self.last_step_only
+        if last:  # no prediction attends to the last action token (causal)
+            tokens = tokens[:, :-1]
+            token_mask = None if token_mask is None else token_mask[:, :-1]
         n_prompt = 0
         if prompt is not None:
             if self.prompt_embed is None:
@@ -216,13 +225,13 @@ class DecisionTransformer(nn.Module):
         x = dropout(self.embed_ln(tokens), self.embed_drop.p if self.training else 0.0)
         attn_mask = self._attention_bias(token_mask, x, self.blocks[0].n_heads) \
             if len(self.blocks) else None
-        states = slice(n_prompt + 1, None, 3)  # the state tokens: the only outputs read
+        # the state tokens: the only outputs read (in rollouts, the last one)
+        states = slice(x.shape[1] - 1, None) if last else slice(n_prompt + 1, None, 3)
         for layer, block in enumerate(self.blocks):
-            last = layer == len(self.blocks) - 1
             x = block(x, attn_mask, _layer(adapter, layer, batch), _layer(ia3, layer, batch),
-                      queries=states if last else None)
+                      queries=states if layer == len(self.blocks) - 1 else None)
         state_tokens = self.ln_f(x if len(self.blocks) else x[:, states])
-        return torch.tanh(self.action_head(state_tokens)).float().reshape(*batch, k, self.act_dim)
+        return torch.tanh(self.action_head(state_tokens)).float().reshape(*batch, -1, self.act_dim)
 
     @staticmethod
     def _attention_bias(token_mask: torch.Tensor | None, x: torch.Tensor,
@@ -244,6 +253,34 @@ class DecisionTransformer(nn.Module):
             allowed = allowed[None]
         zero = torch.zeros((), dtype=dtype, device=x.device)
         return torch.where(allowed, zero, torch.tensor(float("-inf"), dtype=dtype, device=x.device))
+
+
+@contextmanager
+def predict_last_step(module: nn.Module) -> Iterator[None]:
+    """Within it, every :class:`DecisionTransformer` in ``module`` predicts the action of the
+    window's last step only (``[*B, 1, act_dim]``), with the same value it has in the full output,
+    spending no work on the other steps' queries, projections and MLP in the last block (what a
+    rollout needs: :class:`~torchrl_hdt.modules.RolloutContext` uses it).
+
+    Examples:
+        >>> import torch
+        >>> dt = DecisionTransformer(obs_dim=6, act_dim=2, embed_dim=32).eval()
+        >>> obs, act = torch.randn(4, 20, 6), torch.zeros(4, 20, 2)
+        >>> rtg, t = torch.ones(4, 20, 1), torch.arange(20).expand(4, 20)
+        >>> with predict_last_step(dt):
+        ...     last = dt(obs, act, rtg, t)
+        >>> last.shape, torch.allclose(last[:, 0], dt(obs, act, rtg, t)[:, -1], atol=1e-6)
+        (torch.Size([4, 1, 2]), True)
+    """
+    dts = [m for m in module.modules() if isinstance(m, DecisionTransformer)]
+    before = [dt.last_step_only for dt in dts]
+    for dt in dts:
+        dt.last_step_only = True
+    try:
+        yield
+    finally:
+        for dt, flag in zip(dts, before):
+            dt.last_step_only = flag
 
 
 def _layer_norm(ln: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:

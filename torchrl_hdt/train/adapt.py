@@ -129,9 +129,10 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     """Algorithm 2: online adaptation from a demonstration without actions.
 
     Every iteration collects ``lfo_episodes_per_iteration`` whole episodes with TorchRL's
-    ``Collector`` (ε-greedy, conditioned on the demo's return), relabels their returns-to-go with
-    their actual rewards (``Reward2GoTransform``) into the online buffer, and runs
-    ``lfo_updates_per_iteration`` adapter-only updates on windows of the buffer.
+    ``Collector`` (ε-greedy, but the first ``lfo_greedy_episodes`` greedy; conditioned on the
+    demo's return), relabels their returns-to-go with their actual rewards (``Reward2GoTransform``)
+    into the online buffer, and runs ``lfo_updates_per_iteration`` adapter-only updates on windows
+    of the buffer episodes selected by ``lfo_train_on``.
 
     Args:
         adaptation: from :func:`prepare_adaptation`.
@@ -143,25 +144,30 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
             the demo's return (:func:`~torchrl_hdt.collectors.make_rollout_env`) to reuse.
 
     Returns:
-        the stage result; its ``history`` has, per iteration, the ε-greedy episodes' success rate,
-        mean return, loss and the per-episode ``success`` flags.
+        the stage result; its ``history`` has, per iteration, the collected episodes' success
+        rate, mean return (and the greedy ones' mean, ``greedy_return``), loss, number of updates
+        and the per-episode ``success`` flags.
     """
     if "action" in demo.keys():
         raise ValueError("meta-LfO must not see the demonstration's actions: pass it without 'action'")
     if cfg.imitate_exploration not in (True, False, "successful"):
         raise ValueError(f"imitate_exploration must be True, False or 'successful', "
                          f"got {cfg.imitate_exploration!r}")
-    if cfg.lfo_train_on not in ("all", "successful"):
-        raise ValueError(f"lfo_train_on must be 'all' or 'successful', got {cfg.lfo_train_on!r}")
+    if cfg.lfo_train_on not in ("all", "successful", "improving"):
+        raise ValueError(f"lfo_train_on must be 'all', 'successful' or 'improving', got {cfg.lfo_train_on!r}")
+    n_envs, horizon, n_greedy = cfg.lfo_episodes_per_iteration, suite.max_episode_steps, cfg.lfo_greedy_episodes
+    if not 0 <= n_greedy < n_envs or (cfg.lfo_train_on == "improving" and n_greedy == 0):
+        raise ValueError(f"lfo_greedy_episodes={n_greedy} must be in [0, {n_envs}) "
+                         "(lfo_episodes_per_iteration), and >= 1 for lfo_train_on='improving'")
     demo = demo_without_actions(demo)
     target_return = float(demo["return_to_go"][0])
-    n_envs, horizon = cfg.lfo_episodes_per_iteration, suite.max_episode_steps
     if env is None:
         env = make_rollout_env(suite, task, n_envs, target_return, seed=seed)
     elif env.batch_size.numel() != n_envs:
         raise ValueError(f"env has batch {tuple(env.batch_size)}, expected {n_envs} envs")
     low, high = env.action_spec.space.low, env.action_spec.space.high
-    explore = EpsilonGreedy(cfg.eps, low[0] if low.dim() > 1 else low, high[0] if high.dim() > 1 else high)
+    rates = [0.0] * n_greedy + [cfg.eps] * (n_envs - n_greedy)  # the first n_greedy envs: greedy
+    explore = EpsilonGreedy(rates, low[0] if low.dim() > 1 else low, high[0] if high.dim() > 1 else high)
     policy = RolloutContext(adaptation.actor, cfg.context, suite.obs_dim, suite.act_dim,
                             exploration=explore, autocast=cfg.autocast)
     collector = make_collector(env, policy, horizon)
@@ -186,15 +192,19 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
             data.set("explored", explored & ~ok.reshape(-1, *[1] * (explored.dim() - 1)))
         buffer.extend(data)
         where, updates = None, cfg.lfo_updates_per_iteration
-        if cfg.lfo_train_on == "successful":
+        if cfg.lfo_train_on != "all":
             stored = buffer.episodes
             where = suite.episode_success(stored["next", "reward"], stored["next", "success"]).reshape(-1)
+            if cfg.lfo_train_on == "improving":  # at least as good as the policy is now
+                returns = stored["next", "reward"].sum((-2, -1)).reshape(-1)
+                where = where & (returns >= returns[-n_envs:][:n_greedy].mean())
             updates = updates if where.any() else 0
         adaptation.actor.train()
         losses = [learner.update(buffer.sample_windows(cfg.lfo_batch_size, cfg.context, generator, where))
                   for _ in range(updates)]
-        return {"success_rate": ok.float().mean().item(),
-                "return": data["next", "reward"].sum((-2, -1)).mean().item(),
+        returns = data["next", "reward"].sum((-2, -1))
+        greedy = {"greedy_return": returns[:n_greedy].mean().item()} if n_greedy else {}
+        return {"success_rate": ok.float().mean().item(), "return": returns.mean().item(), **greedy,
                 "loss": sum(losses) / max(1, len(losses)), "updates": len(losses),
                 "episodes": (it + 1) * n_envs, "success": ok.tolist()}
 

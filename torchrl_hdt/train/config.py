@@ -52,9 +52,15 @@ class PipelineConfig:
     #: False (they stay in the context but are no targets, see
     #: ``OnlineEpisodeBuffer.sample_windows``) or "successful" (only in episodes that succeeded)
     imitate_exploration: bool | str = False
-    #: which collected episodes the adapters learn from: "all" (the paper's) or "successful"
-    #: (only episodes that met the success criterion; no update while there is none)
+    #: which collected episodes the adapters learn from: "all" (the paper's), "successful" (only
+    #: episodes that met the success criterion; no update while there is none) or "improving"
+    #: (successful ones whose return is at least the current greedy policy's: the mean return
+    #: of the latest iteration's ``lfo_greedy_episodes``)
     lfo_train_on: str = "all"
+    #: of every iteration's episodes, this many are collected greedily (ε = 0), measuring the
+    #: current policy's own return (needed by ``lfo_train_on="improving"``); they count as online
+    #: episodes like the others
+    lfo_greedy_episodes: int = 0
     # evaluation
     eval_episodes: int = 10
     checkpoint_interval: int = 50
