@@ -13,7 +13,10 @@ timed round-robin:
 * ``collector``: ``collector.rollout()``, the policy in the loop;
 * ``env``: the same batched env alone, ``env.rollout(T)`` with random actions;
 * ``policy``: the same policy alone, called on batches of 20 with the same window bookkeeping
-  (and ``policy_fp32``, the policy without autocast, where ``"auto"`` picks bf16).
+  (and ``policy_fp32``, the policy without autocast, where ``"auto"`` picks bf16);
+* ``policy_all_steps``: the same calls with one lever undone, the DT predicting every step of the
+  window instead of the last one only (:func:`~torchrl_hdt.modules.predict_last_step`);
+  ``last_step_speedup`` is its time over ``policy``'s.
 
 Episodes are cut to ``EPISODE_LENGTH`` steps (the rates are per step).
 
@@ -23,10 +26,12 @@ other, so even with no overhead the collector cannot beat ``1 / (1/env + 1/polic
 """
 from __future__ import annotations
 
+import contextlib
+
 import torch
 from tensordict import TensorDict
 
-from benchmarks.common import check, interleaved, median
+from benchmarks.common import check, interleaved, median, ratio
 from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "rollout"
@@ -35,7 +40,7 @@ SUITES = ("pointmaze", "metaworld-ml45")
 FIELDS = ("suites", "num_envs", "checks")
 SUITE_FIELDS = ("task", "episode_length", "env_steps_per_s", "policy_steps_per_s",
                 "policy_fp32_steps_per_s", "collector_steps_per_s", "sequential_bound",
-                "ratio_vs_min", "skipped")
+                "ratio_vs_min", "last_step_speedup", "skipped")
 SMOKE = dict(num_envs=2, episode_length=4, size=dict(embed_dim=32, n_layers=1, n_heads=1))
 #: steps per timed episode: the rates are per step, and one paper-size policy call costs ~0.4 s in
 #: fp32 on a 2-core AVX2 CPU, so whole 300-step episodes would make this benchmark ~25 minutes
@@ -79,6 +84,21 @@ def _policy_alone(policy, suite, num_envs: int, calls: int, episode_length: int)
     return run
 
 
+def _all_steps(run):
+    """``run`` with the DT predicting every step of the window (the last-step lever undone)."""
+    from torchrl_hdt.modules import actors
+
+    def undone():
+        saved = actors.predict_last_step
+        actors.predict_last_step = lambda module: contextlib.nullcontext()
+        try:
+            run()
+        finally:
+            actors.predict_last_step = saved
+
+    return undone
+
+
 def bench_suite(name: str, smoke: bool, repeats: int, num_envs: int) -> dict:
     from torchrl_hdt.collectors.online import make_collector, make_rollout_env
     from torchrl_hdt.envs.suite import get_suite
@@ -94,6 +114,7 @@ def bench_suite(name: str, smoke: bool, repeats: int, num_envs: int) -> dict:
     fns = {"collector": collector.rollout,
            "env": lambda: env.rollout(length, break_when_any_done=False),
            "policy": _policy_alone(policy, suite, num_envs, calls, length)}
+    fns["policy_all_steps"] = _all_steps(fns["policy"])
     if bf16_is_fast("cpu"):  # else "auto" already is fp32: the same contender twice
         policy_fp32 = _policy(suite, env, SMOKE["size"] if smoke else None, autocast=False)
         fns["policy_fp32"] = _policy_alone(policy_fp32, suite, num_envs, calls, length)
@@ -103,7 +124,8 @@ def bench_suite(name: str, smoke: bool, repeats: int, num_envs: int) -> dict:
         collector.shutdown(close_env=False)
         env.close()
     steps = {"collector": num_envs * length, "env": num_envs * length,
-             "policy": num_envs * calls, "policy_fp32": num_envs * calls}
+             "policy": num_envs * calls, "policy_fp32": num_envs * calls,
+             "policy_all_steps": num_envs * calls}
     rate = {k: steps[k] / median(v) for k, v in times.items()}
     per_round = [(steps["collector"] / c) / min(steps["env"] / e, steps["policy"] / p)
                  for c, e, p in zip(times["collector"], times["env"], times["policy"])]
@@ -112,7 +134,8 @@ def bench_suite(name: str, smoke: bool, repeats: int, num_envs: int) -> dict:
             "policy_fp32_steps_per_s": rate.get("policy_fp32", rate["policy"]),
             "collector_steps_per_s": rate["collector"],
             "sequential_bound": 1.0 / (1.0 / rate["env"] + 1.0 / rate["policy"]),
-            "ratio_vs_min": median(per_round), "skipped": None}
+            "ratio_vs_min": median(per_round),
+            "last_step_speedup": ratio(times["policy_all_steps"], times["policy"]), "skipped": None}
 
 
 def run(smoke: bool = False, repeats: int | None = None) -> dict:

@@ -1,7 +1,7 @@
 """HDT meta-LfO end to end: expert data -> DT pre-training -> hypernetwork -> online adaptation.
 
 Run with no arguments for the embedded default (PointMaze, the ``small`` preset, all 10 test
-tasks, about 23 minutes on a 2-core CPU; see the README for the measured time):
+tasks, about 16 minutes on a 2-core CPU; see the README for the measured time):
 
     python examples/meta_lfo.py
 

@@ -105,13 +105,14 @@ class PipelineConfig:
 
 PIPELINE_PRESETS: dict[str, PipelineConfig] = {
     "paper": PipelineConfig(),
-    # about 23 minutes end to end on a 2-core CPU for PointMaze (see README for the measured time)
+    # about 16 minutes end to end on a 2-core CPU for PointMaze (see README for the measured time)
     "small": PipelineConfig(
         model="hdt-small", episodes_per_task=10, demos_per_task=1, batch_per_task=4,
-        lr=1e-3, warmup_steps=50, pretrain_iterations=60, hypernet_iterations=30,
+        lr=1e-3, warmup_steps=50, pretrain_iterations=40, hypernet_iterations=15,
         updates_per_iteration=10, il_iterations=50, lfo_iterations=5, lfo_episodes_per_iteration=10,
         lfo_updates_per_iteration=20, lfo_batch_size=64, lfo_lr=1e-3, eval_episodes=10,
-        checkpoint_interval=10, imitate_exploration="successful", lfo_train_on="successful"),
+        checkpoint_interval=10, imitate_exploration="successful", lfo_train_on="improving",
+        lfo_greedy_episodes=2),
     # seconds, for tests
     "tiny": PipelineConfig(
         model="hdt-small", episodes_per_task=2, demos_per_task=1, batch_per_task=2, lr=1e-3,
