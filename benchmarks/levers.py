@@ -18,6 +18,13 @@ calls only:
 * ``dropout_off`` (not a lever: the price of the paper's dropout 0.1): dropout 0 vs 0.1
   (``speedup`` = time at 0.1 / time at 0).
 
+And one hypernetwork lever (``hypernet``, not per DT size): ``first_conv_once``, the
+:class:`~torchrl_hdt.modules.HyperNetwork`'s forward + backward on the small preset's demo batch
+(one 300-step demo per PointMaze training task, 50, for ``hdt-small``'s 3 layers of width 128)
+as written in the module (the first convolution once, the layer embedding's term as a convolution
+of the mask) vs :func:`per_layer_encode`, eq. 3 as the paper writes it (the layer embedding added
+to every token, both convolutions once per layer).
+
 ``bf16 autocast`` and ``torch.compile`` are in :mod:`benchmarks.train_step`
 (``eager_vs_ours_fp32``, ``compile_speedup``).
 """
@@ -36,7 +43,7 @@ from torchrl_hdt.precision import bf16_is_fast
 NAME = "levers"
 LEVERS = ("fused_adamw", "int16_dropout", "written_out_attention", "last_block_state_queries",
           "bf16_layer_norm", "dropout_off")
-FIELDS = ("sizes", "levers", "bf16", "checks")
+FIELDS = ("sizes", "levers", "hypernet", "bf16", "checks")
 
 
 def _sdpa_attend(q3, k3, v3, bias, dropout_p):
@@ -87,6 +94,46 @@ def _swapped(name: str):
         setattr(dtm, attr, original)
 
 
+def per_layer_encode(hn, observation, return_to_go, timestep, mask=None):
+    """:meth:`HyperNetwork.encode` as eq. 3 is written: ``e_l`` added to every token, both
+    convolutions run once per layer id (the reference the module's exact rewrite is tested
+    and timed against)."""
+    n, h = observation.shape[:2]
+    obs, rtg = hn.normalizer(observation, return_to_go)
+    t = hn.embed_timestep(timestep.reshape(n, h, 1).float() / hn.max_timestep)
+    valid = torch.ones(n, 1, h) if mask is None else mask.reshape(n, 1, h).float()
+    z = []
+    for layer in range(hn.n_layers):
+        e_l = hn.embed_layer(hn.layer_ids[layer])
+        e = torch.cat([hn.embed_state(obs) + t + e_l, hn.embed_return(rtg) + t + e_l], -1)
+        x = hn.conv2(F.gelu(hn.conv1(e.transpose(1, 2) * valid)) * valid)
+        z.append((x * valid).sum(-1) / valid.sum(-1))
+    return torch.stack(z, 1)
+
+
+def hypernet_steps(smoke: bool) -> dict:
+    from torchrl_hdt.modules import HyperNetwork
+
+    torch.manual_seed(0)
+    n, h, width = (4, 20, 32) if smoke else (50, 300, 128)
+    hn = HyperNetwork(6, width, 3, 16, embed_dim=width, z_dim=width)
+    demo = (torch.randn(n, h, 6), torch.rand(n, h, 1), torch.arange(h).expand(n, h),
+            torch.ones(n, h, dtype=torch.bool))
+
+    def step():
+        hn.zero_grad(set_to_none=True)
+        sum(o.square().sum() for o in hn(*demo)).backward()
+
+    def per_layer_step():
+        hn.encode = lambda *a: per_layer_encode(hn, *a)  # the instance attribute shadows the method
+        try:
+            step()
+        finally:
+            del hn.encode
+
+    return {"with": step, "without": per_layer_step}
+
+
 def lever_steps(name: str, size: dict, batch: dict, base, bf16: bool) -> dict:
     with_, without = copy.deepcopy(base), copy.deepcopy(base)
     if name == "dropout_off":  # "with" = dropout 0, "without" = the paper's dropout 0.1
@@ -123,4 +170,7 @@ def run(smoke: bool = False, repeats: int | None = None) -> dict:
             row[name] = {"speedup": ratio(times["without"], times["with"]),
                          "with_s": median(times["with"]), "without_s": median(times["without"])}
         out[size_name] = row
-    return {"sizes": out, "levers": list(LEVERS), "bf16": bf16, "checks": []}
+    times = interleaved(hypernet_steps(smoke), repeats, warmup=1)
+    hypernet = {"first_conv_once": {"speedup": ratio(times["without"], times["with"]),
+                                    "with_s": median(times["with"]), "without_s": median(times["without"])}}
+    return {"sizes": out, "levers": list(LEVERS), "hypernet": hypernet, "bf16": bf16, "checks": []}

@@ -69,6 +69,8 @@ def levers_table(res: dict) -> str:
         cells = [res["sizes"][s][lever]["speedup"] for s in res["sizes"]]
         lines.append(f"{lever:<58}" + "  ".join(
             f"{'skipped':>8}" if c is None else f"{c:>7.2f}x" for c in cells))
+    for lever, row in res.get("hypernet", {}).items():
+        lines.append(f"{'hypernet_' + lever + ' (fwd+bwd, small preset)':<58}{row['speedup']:>7.2f}x")
     return "\n".join(lines)
 
 

@@ -103,7 +103,8 @@ def test_table_lists_every_check(smoke):
     for res in smoke["benchmarks"].values():
         for c in res["checks"]:
             assert c["metric"] in text
-    assert "fused_adamw" in runner.levers_table(smoke["benchmarks"]["levers"])
+    levers = runner.levers_table(smoke["benchmarks"]["levers"])
+    assert "fused_adamw" in levers and "hypernet_first_conv_once" in levers
 
 
 def test_unknown_benchmark_is_refused(capsys):

@@ -1,6 +1,7 @@
 import pytest
 import torch
 
+from benchmarks.levers import per_layer_encode
 from conftest import make_demo, make_window
 from torchrl_hdt.modules import DecisionTransformer, HyperNetwork, make_hdt_actor
 
@@ -112,23 +113,6 @@ def test_state_dict_round_trip():
         assert torch.equal(x, y)
 
 
-def _literal_encode(hn, observation, return_to_go, timestep, mask):
-    """Paper eq. 3 as written: the layer embedding added to every token, the convolutions run
-    once per layer."""
-    from torch.nn import functional as F
-    n, h = observation.shape[:2]
-    obs, rtg = hn.normalizer(observation, return_to_go)
-    t = hn.embed_timestep(timestep.reshape(n, h, 1).float() / hn.max_timestep)
-    z = []
-    for l in range(hn.n_layers):
-        e_l = hn.embed_layer(hn.layer_ids[l])
-        e = torch.cat([hn.embed_state(obs) + t + e_l, hn.embed_return(rtg) + t + e_l], -1).transpose(1, 2)
-        valid = mask.reshape(n, 1, h).float()
-        x = hn.conv2(F.gelu(hn.conv1(e * valid)) * valid)
-        z.append((x * valid).sum(-1) / valid.sum(-1))
-    return torch.stack(z, 1)
-
-
 def test_encoding_equals_the_literal_per_layer_convolution():
     torch.manual_seed(0)
     hn = HyperNetwork(6, 32, 3, bottleneck=4, embed_dim=16, z_dim=24, kernel_size=5)
@@ -138,7 +122,7 @@ def test_encoding_equals_the_literal_per_layer_convolution():
     mask[1, :7] = False  # left padding
     mask[2, 30:] = False
     ours = hn.encode(obs, rtg, ts, mask)
-    literal = _literal_encode(hn, obs, rtg, ts, mask)
+    literal = per_layer_encode(hn, obs, rtg, ts, mask)
     torch.testing.assert_close(ours, literal, rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(hn.encode(obs, rtg, ts), _literal_encode(hn, obs, rtg, ts, torch.ones_like(mask)),
+    torch.testing.assert_close(hn.encode(obs, rtg, ts), per_layer_encode(hn, obs, rtg, ts),
                                rtol=1e-5, atol=1e-5)
