@@ -191,19 +191,18 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
             explored = data["explored"]
             data.set("explored", explored & ~ok.reshape(-1, *[1] * (explored.dim() - 1)))
         buffer.extend(data)
+        returns = data["next", "reward"].sum((-2, -1))
+        greedy = {"greedy_return": returns[:n_greedy].mean().item()} if n_greedy else {}
         where, updates = None, cfg.lfo_updates_per_iteration
         if cfg.lfo_train_on != "all":
             stored = buffer.episodes
             where = suite.episode_success(stored["next", "reward"], stored["next", "success"]).reshape(-1)
             if cfg.lfo_train_on == "improving":  # at least as good as the policy is now
-                returns = stored["next", "reward"].sum((-2, -1)).reshape(-1)
-                where = where & (returns >= returns[-n_envs:][:n_greedy].mean())
+                where = where & (stored["next", "reward"].sum((-2, -1)).reshape(-1) >= greedy["greedy_return"])
             updates = updates if where.any() else 0
         adaptation.actor.train()
         losses = [learner.update(buffer.sample_windows(cfg.lfo_batch_size, cfg.context, generator, where))
                   for _ in range(updates)]
-        returns = data["next", "reward"].sum((-2, -1))
-        greedy = {"greedy_return": returns[:n_greedy].mean().item()} if n_greedy else {}
         return {"success_rate": ok.float().mean().item(), "return": returns.mean().item(), **greedy,
                 "loss": sum(losses) / max(1, len(losses)), "updates": len(losses),
                 "episodes": (it + 1) * n_envs, "success": ok.tolist()}
