@@ -126,22 +126,25 @@ def test_meta_lfo_imitates_exploration_only_in_successful_episodes(setup, tmp_pa
 
     suite, dataset, spec, backbone, hypernet = setup
     demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
-    stored = []
-    extend = OnlineEpisodeBuffer.extend
-    monkeypatch.setattr(OnlineEpisodeBuffer, "extend", lambda self, eps: (stored.append(eps.clone()),
-                                                                           extend(self, eps))[1])
+    drawn = []
+    sample = OnlineEpisodeBuffer.sample_windows
+    monkeypatch.setattr(OnlineEpisodeBuffer, "sample_windows",
+                        lambda self, *a: (drawn.append((self.episodes["explored"].clone(), a[-1].clone())),
+                                          sample(self, *a))[1])
     # episode 0 of every iteration "succeeds", episode 1 does not
-    monkeypatch.setattr(type(suite), "episode_success", lambda self, r, s: torch.tensor([True, False]))
+    monkeypatch.setattr(type(suite), "episode_success",
+                        lambda self, r, s: torch.tensor([True, False]).repeat(r.shape[0] // 2))
     cfg = CFG.replace(imitate_exploration="successful", eps=0.5)
     meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo, cfg, tmp_path,
              progress=False)
-    assert len(stored) == CFG.lfo_iterations
-    for eps in stored:
-        assert not eps["explored"][0].any()  # its random actions become targets
-        assert eps["explored"][1].any()  # still masked out of the MSE
+    assert len(drawn) == CFG.lfo_iterations * CFG.lfo_updates_per_iteration
+    for explored, targets in drawn:
+        explored = explored.squeeze(-1)
+        assert explored[1::2].any()
+        assert targets[0::2].all()  # the successful episodes' random actions are targets
+        assert torch.equal(targets[1::2], ~explored[1::2])  # the failed ones' are context only
     with pytest.raises(ValueError, match="imitate_exploration"):
-        meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo,
-                 CFG.replace(imitate_exploration="some"), tmp_path / "x", progress=False)
+        CFG.replace(imitate_exploration="some")
 
 
 @pytest.mark.parametrize("succeeded, updates", [([False, False], 0),
@@ -154,7 +157,7 @@ def test_meta_lfo_trains_only_on_successful_episodes(setup, tmp_path, monkeypatc
     drawn = []
     sample = OnlineEpisodeBuffer.sample_windows
     monkeypatch.setattr(OnlineEpisodeBuffer, "sample_windows",
-                        lambda self, *a: (drawn.append(a[-1].clone()), sample(self, *a))[1])
+                        lambda self, *a: (drawn.append(a[-2].clone()), sample(self, *a))[1])
     monkeypatch.setattr(type(suite), "episode_success",
                         lambda self, r, s: torch.tensor(succeeded).repeat(r.shape[0] // 2))
     adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
@@ -169,8 +172,7 @@ def test_meta_lfo_trains_only_on_successful_episodes(setup, tmp_path, monkeypatc
     changed = any(not torch.equal(before[0][k], after[k]) for k in after)
     assert changed == (updates > 0)
     with pytest.raises(ValueError, match="lfo_train_on"):
-        meta_lfo(adaptation, suite, TEST_TASK, demo, CFG.replace(lfo_train_on="best"), tmp_path / "x",
-                 progress=False)
+        CFG.replace(lfo_train_on="best")
 
 
 def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_policy(
@@ -192,7 +194,7 @@ def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_p
 
     monkeypatch.setattr(OnlineEpisodeBuffer, "extend", fake_extend)
     monkeypatch.setattr(OnlineEpisodeBuffer, "sample_windows",
-                        lambda self, *a: (drawn.append(a[-1].clone()), sample(self, *a))[1])
+                        lambda self, *a: (drawn.append(a[-2].clone()), sample(self, *a))[1])
     monkeypatch.setattr(type(suite), "episode_success", lambda self, r, s: torch.ones(r.shape[0], dtype=torch.bool))
     cfg = CFG.replace(lfo_train_on="improving", lfo_episodes_per_iteration=3, lfo_greedy_episodes=1)
     out = meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo, cfg,
@@ -204,5 +206,4 @@ def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_p
     assert [w.int().tolist() for w in drawn] == [e for e in expected for _ in range(n)]
     for bad in (dict(lfo_greedy_episodes=0), dict(lfo_greedy_episodes=3)):
         with pytest.raises(ValueError, match="lfo_greedy_episodes"):
-            meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo,
-                     cfg.replace(**bad), tmp_path / "x", progress=False)
+            cfg.replace(**bad)

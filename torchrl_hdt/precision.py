@@ -17,6 +17,7 @@ Examples:
 from __future__ import annotations
 
 import functools
+import os
 
 import torch
 
@@ -51,6 +52,26 @@ def bf16_is_fast(device: str = "cpu") -> bool:
     if all(p is not None for p in probes):
         return any(bool(p()) for p in probes)
     return bool(_cpu_flags() & {"amx_bf16", "avx512_bf16"})
+
+
+def machine_summary() -> str:
+    """One line naming the CPU (model, logical CPUs, AMX or not) and a GPU if torch sees one: what
+    every measured number is reported beside.
+
+    Examples:
+        >>> "CPUs" in machine_summary()
+        True
+    """
+    model = "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
+    except OSError:
+        pass
+    text = f"{model}, {os.cpu_count()} CPUs, amx_bf16 {'yes' if 'amx_bf16' in _cpu_flags() else 'no'}"
+    if torch.cuda.is_available():
+        text += f", GPU {torch.cuda.get_device_name(0)}"
+    return text
 
 
 def resolve_autocast(autocast: bool | str, device: str | torch.device = "cpu") -> bool:

@@ -20,11 +20,12 @@ from torchrl_hdt.modules.specs import AdapterSpec, BackboneSpec, HDTSpec
 __all__ = ["PRESETS", "get_preset", "build_model", "count_parameters", "PAPER_SIZES"]
 
 _LARGE = dict(embed_dim=512, n_layers=4, n_heads=8)
+_SMALL = dict(embed_dim=128, n_layers=3, n_heads=1)
 
 PRESETS: dict[str, HDTSpec] = {
     "hdt": HDTSpec(BackboneSpec(**_LARGE), AdapterSpec("adapter", 16)),
     "hdt-medium": HDTSpec(BackboneSpec(embed_dim=128, n_layers=6, n_heads=4), AdapterSpec("adapter", 16)),
-    "hdt-small": HDTSpec(BackboneSpec(embed_dim=128, n_layers=3, n_heads=1), AdapterSpec("adapter", 16)),
+    "hdt-small": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("adapter", 16)),
     "hdt-hidden-8": HDTSpec(BackboneSpec(**_LARGE), AdapterSpec("adapter", 8)),
     "hdt-hidden-4": HDTSpec(BackboneSpec(**_LARGE), AdapterSpec("adapter", 4)),
     "hdt-hidden-2": HDTSpec(BackboneSpec(**_LARGE), AdapterSpec("adapter", 2)),
@@ -32,6 +33,11 @@ PRESETS: dict[str, HDTSpec] = {
     # PDT: prompt of 150 evenly spaced demo steps; prompt-tuning updates 150 * (obs_dim + 1) values
     "pdt": HDTSpec(BackboneSpec(**_LARGE, prompt_length=150), AdapterSpec("none"), None, "prompt"),
     "dt": HDTSpec(BackboneSpec(**_LARGE), AdapterSpec("none"), None, "full"),
+    # the baselines at hdt-small's backbone (the reproduction's small scale compares equal sizes);
+    # PDT's prompt is 50 demo steps here (150 at the paper size) to keep CPU attention affordable
+    "hdt-ia3-small": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("ia3")),
+    "pdt-small": HDTSpec(BackboneSpec(**_SMALL, prompt_length=50), AdapterSpec("none"), None, "prompt"),
+    "dt-small": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("none"), None, "full"),
 }
 
 #: the paper's numbers (Tables 6-7): DT, hypernetwork, fine-tuned parameters
@@ -39,7 +45,8 @@ PAPER_SIZES = {
     "hdt": (13.1e6, 2.3e6, 69e3), "hdt-medium": (1.3e6, None, 26e3), "hdt-small": (0.7e6, None, 13e3),
     "hdt-hidden-8": (13.1e6, None, 37e3), "hdt-hidden-4": (13.1e6, None, 20e3),
     "hdt-hidden-2": (13.1e6, None, 12e3), "hdt-ia3": (13e6, 0.2e6, 6e3), "pdt": (13e6, None, 6e3),
-    "dt": (13e6, None, 13e6),
+    "dt": (13e6, None, 13e6), "hdt-ia3-small": (None, None, None), "pdt-small": (None, None, None),
+    "dt-small": (0.7e6, None, 0.7e6),
 }
 
 

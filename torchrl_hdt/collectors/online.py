@@ -169,15 +169,15 @@ class OnlineEpisodeBuffer:
         return self.buffer.storage[: len(self.buffer)]
 
     def sample_windows(self, batch_size: int, context: int, generator: torch.Generator | None = None,
-                       where: torch.Tensor | None = None) -> TensorDict:
+                       where: torch.Tensor | None = None, targets: torch.Tensor | None = None) -> TensorDict:
         """``batch_size`` left-padded windows of ``context`` steps, uniform over stored steps (of the
-        episodes flagged by ``where``, a bool ``[len(self)]``, if given: e.g. the successful ones).
+        episodes flagged by ``where``, a bool ``[len(self)]``, if given: e.g. the selected ones).
 
-        Besides the DT's inputs, windows carry ``"target_mask"``: valid steps whose action came from
-        the policy (not from ε-greedy exploration). Random actions stay in the context (they were
-        executed) but imitating them would pull the policy's actions towards the mean of the
-        uniform distribution, ε of the way every update (measured: returns then fall from
-        iteration to iteration).
+        Besides the DT's inputs, windows carry ``"target_mask"``: valid steps whose action is an
+        imitation target, ``targets`` (bool ``[len(self), T]``, e.g. from
+        :func:`~torchrl_hdt.train.selection.imitation_mask`) or by default the steps whose action
+        came from the policy, not from ε-greedy exploration (random actions stay in the context:
+        they were executed).
         """
         if len(self) == 0:
             raise RuntimeError("the buffer is empty: collect episodes first")
@@ -192,12 +192,20 @@ class OnlineEpisodeBuffer:
                 raise RuntimeError("no stored episode is flagged by `where`")
             episode = pool[torch.randint(pool.numel(), (batch_size,), generator=generator)]
         end = torch.randint(self.episode_length, (batch_size,), generator=generator)
-        keys = [k for k in ("observation", "action", "return_to_go", "explored") if k in self.episodes.keys()]
-        windows = gather_windows(self.episodes.select(*keys), episode, end, context)
+        episodes = self.episodes
+        keys = [k for k in ("observation", "action", "return_to_go") if k in episodes.keys()]
+        episodes = episodes.select(*keys)
+        if targets is None:
+            explored = self.episodes.get("explored", None)
+            targets = (torch.ones(episodes.shape, dtype=torch.bool) if explored is None
+                       else ~explored.reshape(episodes.shape))
+        elif targets.shape != episodes.shape:
+            raise ValueError(f"targets must be a bool {tuple(episodes.shape)} over stored steps, "
+                             f"got {tuple(targets.shape)}")
+        episodes.set("target_mask", targets)
+        windows = gather_windows(episodes, episode, end, context)
         windows.batch_size = windows.batch_size[:1]
-        explored = windows.pop("explored", None)
-        target = windows["mask"] if explored is None else windows["mask"] & ~explored.squeeze(-1)
-        windows.set("target_mask", target)
+        windows.set("target_mask", windows["target_mask"] & windows["mask"])
         return windows
 
     def state_dict(self) -> dict:

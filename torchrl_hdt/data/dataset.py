@@ -172,6 +172,7 @@ def write_task(root: str | Path, part: str, task_name: str, td: TensorDictBase) 
 def write_json(path: str | Path, obj: dict) -> None:
     """Writes ``obj`` as JSON atomically (temporary file + ``os.replace``)."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex}")
     tmp.write_text(json.dumps(obj, indent=1) + "\n")
     os.replace(tmp, path)
@@ -307,13 +308,13 @@ class ExpertDataset:
                 f"act_dim={m['act_dim']}, noise={m['noise']}, complete={done}/{len(self._tasks)} tasks)")
 
 
-def compute_stats(dataset: ExpertDataset) -> dict:
+def compute_stats(dataset: ExpertDataset, tasks: list | None = None) -> dict:
     """The normalisation statistics of ``stats.json`` (see the module docstring), from the episodes
-    of the dataset's training tasks only.
+    of the dataset's training tasks only (or of ``tasks``, e.g. without a validation split).
 
     Accumulates float64 sums task by task, so memory stays at one task's episodes.
     """
-    tasks = dataset.tasks("train")
+    tasks = dataset.tasks("train") if tasks is None else [dataset.task(t) for t in tasks]
     if not tasks:
         raise ValueError(f"{dataset.root} has no training task to compute statistics from")
     total = torch.zeros(dataset.meta["obs_dim"], dtype=torch.float64)

@@ -25,16 +25,19 @@ from torch import nn
 from torchrl_hdt.collectors.online import (EpsilonGreedy, OnlineEpisodeBuffer, make_collector,
                                            make_rollout_env)
 from torchrl_hdt.data.sampler import demo_batch
-from torchrl_hdt.envs.suite import Suite
+from torchrl_hdt.envs.suite import Suite, seed_episodes
 from torchrl_hdt.modules import (PromptTuner, RolloutContext, freeze_all_but_adapters,
                                  inject_adapters, make_dt_actor, make_pdt_actor)
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.objectives import ActionMSELoss
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.learner import Learner
+from torchrl_hdt.train.protocol import episode_seeds
+from torchrl_hdt.train.selection import PRIVILEGED_RULES, imitation_mask, select_episodes
 from torchrl_hdt.train.stage import GeneratorState, Stage
 
-__all__ = ["Adaptation", "prepare_adaptation", "demo_without_actions", "meta_il", "meta_lfo"]
+__all__ = ["Adaptation", "prepare_adaptation", "demo_without_actions", "meta_il", "meta_lfo",
+           "make_lfo_policy", "episode_success"]
 
 DEMO_OBSERVATION_KEYS = ("observation", "return_to_go", "timestep")
 
@@ -55,7 +58,14 @@ def demo_without_actions(demo: TensorDictBase) -> TensorDictBase:
     timesteps (the hypernetwork's and the prompt's inputs)."""
     if demo.batch_dims != 1:
         raise ValueError(f"expected one demonstration [H], got batch {tuple(demo.batch_size)}")
+    for key in ("observation", "return_to_go"):
+        if key not in demo.keys():
+            raise ValueError(f"the demonstration has no {key!r} (keys: {sorted(map(str, demo.keys()))})")
+        if not bool(torch.isfinite(demo[key]).all()):
+            raise ValueError(f"the demonstration's {key!r} holds NaN or inf values")
     out = demo.select(*(k for k in DEMO_OBSERVATION_KEYS if k in demo.keys()))
+    if out["observation"].is_floating_point() and out["observation"].dtype != torch.float32:
+        out.set("observation", out["observation"].float())
     if "timestep" not in out.keys():
         out.set("timestep", torch.arange(demo.shape[0]))
     return out
@@ -123,6 +133,29 @@ def meta_il(adaptation: Adaptation, demo: TensorDictBase, cfg: PipelineConfig, d
     return Stage(name, directory, cfg.il_iterations, cfg.checkpoint_interval, logger, progress).run(state, step)
 
 
+def make_lfo_policy(adaptation: Adaptation, suite: Suite, cfg: PipelineConfig, env) -> RolloutContext:
+    """The rollout policy of meta-LfO: the adapted DT on the last K steps, then ε-greedy with the
+    first ``lfo_greedy_episodes`` envs of the batch greedy (``policy.exploration``)."""
+    n_envs, n_greedy = env.batch_size.numel(), cfg.lfo_greedy_episodes
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+    rates = [0.0] * n_greedy + [cfg.eps] * (n_envs - n_greedy)
+    explore = EpsilonGreedy(rates, low[0] if low.dim() > 1 else low, high[0] if high.dim() > 1 else high)
+    return RolloutContext(adaptation.actor, cfg.context, suite.obs_dim, suite.act_dim,
+                          exploration=explore, autocast=cfg.autocast)
+
+
+def episode_success(suite: Suite, episodes: TensorDictBase) -> torch.Tensor | None:
+    """The suite's success criterion of whole episodes ``[E, T]``, for bookkeeping; ``None`` when
+    they carry no ``("next", "success")`` and the suite's criterion needs it."""
+    success = episodes.get(("next", "success"), None)
+    try:
+        return suite.episode_success(episodes["next", "reward"], success).reshape(-1)
+    except (AttributeError, TypeError):
+        if success is None:
+            return None
+        raise
+
+
 def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, cfg: PipelineConfig,
              directory: str | Path, seed: int = 0, logger=None, progress: bool = True,
              name: str = "meta_lfo", env=None) -> dict:
@@ -130,9 +163,13 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
 
     Every iteration collects ``lfo_episodes_per_iteration`` whole episodes with TorchRL's
     ``Collector`` (ε-greedy, but the first ``lfo_greedy_episodes`` greedy; conditioned on the
-    demo's return), relabels their returns-to-go with their actual rewards (``Reward2GoTransform``)
-    into the online buffer, and runs ``lfo_updates_per_iteration`` adapter-only updates on windows
-    of the buffer episodes selected by ``lfo_train_on``.
+    demo's return; every episode with its own seed, :func:`~torchrl_hdt.train.protocol.episode_seeds`),
+    relabels their returns-to-go with their actual rewards (``Reward2GoTransform``) into the online
+    buffer, and runs ``lfo_updates_per_iteration`` adapter-only updates on windows of the stored
+    episodes that :func:`~torchrl_hdt.train.selection.select_episodes` picks (``lfo_train_on``),
+    imitating the actions :func:`~torchrl_hdt.train.selection.imitation_mask` allows
+    (``imitate_exploration``). With the reward-only rules (``"all"``, ``"top"`` and imitation
+    other than ``"successful"``) training never reads ``("next", "success")``.
 
     Args:
         adaptation: from :func:`prepare_adaptation`.
@@ -140,72 +177,61 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         demo: the demonstration ``[H]``; it must have NO ``"action"`` entry.
         cfg: the ``lfo_*`` and ``eps`` settings.
         directory: checkpoint directory (``<directory>/<name>.pt``).
+        seed: the adaptation seed.
         env: an existing batch of ``lfo_episodes_per_iteration`` envs of ``task`` conditioned on
             the demo's return (:func:`~torchrl_hdt.collectors.make_rollout_env`) to reuse.
 
     Returns:
         the stage result; its ``history`` has, per iteration, the collected episodes' success
-        rate, mean return (and the greedy ones' mean, ``greedy_return``), loss, number of updates
-        and the per-episode ``success`` flags.
+        rate (``None`` where the episodes carry no success signal), mean return (and the greedy
+        ones' mean, ``greedy_return``), loss, number of updates, how many stored episodes trained
+        (``selected``) and the per-episode ``success`` flags.
     """
     if "action" in demo.keys():
         raise ValueError("meta-LfO must not see the demonstration's actions: pass it without 'action'")
-    if cfg.imitate_exploration not in (True, False, "successful"):
-        raise ValueError(f"imitate_exploration must be True, False or 'successful', "
-                         f"got {cfg.imitate_exploration!r}")
-    if cfg.lfo_train_on not in ("all", "successful", "improving"):
-        raise ValueError(f"lfo_train_on must be 'all', 'successful' or 'improving', got {cfg.lfo_train_on!r}")
     n_envs, horizon, n_greedy = cfg.lfo_episodes_per_iteration, suite.max_episode_steps, cfg.lfo_greedy_episodes
-    if not 0 <= n_greedy < n_envs or (cfg.lfo_train_on == "improving" and n_greedy == 0):
-        raise ValueError(f"lfo_greedy_episodes={n_greedy} must be in [0, {n_envs}) "
-                         "(lfo_episodes_per_iteration), and >= 1 for lfo_train_on='improving'")
+    task = suite.task(task)
     demo = demo_without_actions(demo)
     target_return = float(demo["return_to_go"][0])
     if env is None:
         env = make_rollout_env(suite, task, n_envs, target_return, seed=seed)
     elif env.batch_size.numel() != n_envs:
         raise ValueError(f"env has batch {tuple(env.batch_size)}, expected {n_envs} envs")
-    low, high = env.action_spec.space.low, env.action_spec.space.high
-    rates = [0.0] * n_greedy + [cfg.eps] * (n_envs - n_greedy)  # the first n_greedy envs: greedy
-    explore = EpsilonGreedy(rates, low[0] if low.dim() > 1 else low, high[0] if high.dim() > 1 else high)
-    policy = RolloutContext(adaptation.actor, cfg.context, suite.obs_dim, suite.act_dim,
-                            exploration=explore, autocast=cfg.autocast)
+    policy = make_lfo_policy(adaptation, suite, cfg, env)
     collector = make_collector(env, policy, horizon)
     buffer = OnlineEpisodeBuffer(cfg.lfo_iterations * n_envs, horizon)
     loss = ActionMSELoss(adaptation.actor)
-    if cfg.imitate_exploration is not True:
-        loss.set_keys(mask="target_mask")  # ε-greedy's random actions are context, not targets
+    loss.set_keys(mask="target_mask")  # which executed actions are targets: imitation_mask
     learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo_lr, weight_decay=cfg.weight_decay,
                       grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
+    needs_success = cfg.lfo_train_on in PRIVILEGED_RULES or cfg.imitate_exploration == "successful"
 
     def step(it: int) -> dict:
-        collector.set_seed(seed * 100_003 + it)
-        explore.set_seed(seed * 100_003 + it)
+        seeds = episode_seeds(seed, task.task_id, "online", it, n_envs)
+        seed_episodes(env, seeds)
+        policy.exploration.set_seed(seeds[0])
         policy.reset()
         adaptation.actor.eval()
         data = collector.rollout()
-        ok = suite.episode_success(data["next", "reward"], data["next", "success"])
-        if cfg.imitate_exploration == "successful" and "explored" in data.keys():
-            # the random actions of episodes that succeeded become imitation targets
-            explored = data["explored"]
-            data.set("explored", explored & ~ok.reshape(-1, *[1] * (explored.dim() - 1)))
+        ok = episode_success(suite, data)  # bookkeeping
         buffer.extend(data)
         returns = data["next", "reward"].sum((-2, -1))
-        greedy = {"greedy_return": returns[:n_greedy].mean().item()} if n_greedy else {}
-        where, updates = None, cfg.lfo_updates_per_iteration
-        if cfg.lfo_train_on != "all":
-            stored = buffer.episodes
-            where = suite.episode_success(stored["next", "reward"], stored["next", "success"]).reshape(-1)
-            if cfg.lfo_train_on == "improving":  # at least as good as the policy is now
-                where = where & (stored["next", "reward"].sum((-2, -1)).reshape(-1) >= greedy["greedy_return"])
-            updates = updates if where.any() else 0
+        greedy = returns[:n_greedy].mean().item() if n_greedy else None
+        stored = buffer.episodes if needs_success else buffer.episodes.exclude(("next", "success"))
+        stored_success = episode_success(suite, stored) if needs_success else None
+        selected = select_episodes(cfg.lfo_train_on, stored["next", "reward"].sum((-2, -1)), greedy,
+                                   stored_success, cfg.lfo_top_fraction)
+        targets = imitation_mask(stored["explored"], cfg.imitate_exploration, selected, stored_success)
+        updates = cfg.lfo_updates_per_iteration if selected.any() else 0
         adaptation.actor.train()
-        losses = [learner.update(buffer.sample_windows(cfg.lfo_batch_size, cfg.context, generator, where))
-                  for _ in range(updates)]
-        return {"success_rate": ok.float().mean().item(), "return": returns.mean().item(), **greedy,
+        losses = [learner.update(buffer.sample_windows(cfg.lfo_batch_size, cfg.context, generator,
+                                                       selected, targets)) for _ in range(updates)]
+        return {"success_rate": None if ok is None else ok.float().mean().item(),
+                "return": returns.mean().item(), **({"greedy_return": greedy} if n_greedy else {}),
                 "loss": sum(losses) / max(1, len(losses)), "updates": len(losses),
-                "episodes": (it + 1) * n_envs, "success": ok.tolist()}
+                "selected": int(selected.sum()), "episodes": (it + 1) * n_envs,
+                "success": None if ok is None else ok.tolist()}
 
     torch.manual_seed(seed)
     state = {"trained": adaptation.trained, "learner": learner, "buffer": buffer,

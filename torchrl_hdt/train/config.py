@@ -21,6 +21,9 @@ class PipelineConfig:
     """Every knob of the four algorithms (defaults: the paper's)."""
 
     model: str = "hdt"  #: model preset (see ``torchrl_hdt.presets``)
+    #: training tasks held out of both offline stages as the validation split (where adaptation
+    #: settings are tuned); -1: a fifth of them (PointMaze 10 of 50, ML45 9 of 45)
+    validation_tasks: int = -1
     # expert data
     episodes_per_task: int = 1000  #: noisy expert episodes per training task (PointMaze: 100)
     demos_per_task: int = 1
@@ -49,14 +52,16 @@ class PipelineConfig:
     lfo_lr: float = 1e-4
     eps: float = 0.2  #: ε-greedy exploration rate
     #: regress on the random actions of ε-greedy steps too: True (the paper's literal reading),
-    #: False (they stay in the context but are no targets, see
-    #: ``OnlineEpisodeBuffer.sample_windows``) or "successful" (only in episodes that succeeded)
+    #: False (they stay in the context but are no targets), "selected" (only in the episodes
+    #: ``lfo_train_on`` selected) or "successful" (only in episodes that succeeded); see
+    #: ``torchrl_hdt.train.selection.imitation_mask``
     imitate_exploration: bool | str = False
-    #: which collected episodes the adapters learn from: "all" (the paper's), "successful" (only
-    #: episodes that met the success criterion; no update while there is none) or "improving"
-    #: (successful ones whose return is at least the current greedy policy's: the mean return
-    #: of the latest iteration's ``lfo_greedy_episodes``)
+    #: which collected episodes the adapters learn from: "all" (the paper's), "top" (the best
+    #: ``lfo_top_fraction`` by return, at least as good as the greedy policy: reward-only),
+    #: "successful" (episodes that met the success criterion) or "improving" (successful ones at
+    #: least as good as the greedy policy); see ``torchrl_hdt.train.selection.select_episodes``
     lfo_train_on: str = "all"
+    lfo_top_fraction: float = 0.2
     #: of every iteration's episodes, this many are collected greedily (ε = 0), measuring the
     #: current policy's own return (needed by ``lfo_train_on="improving"``); they count as online
     #: episodes like the others
@@ -64,6 +69,37 @@ class PipelineConfig:
     # evaluation
     eval_episodes: int = 10
     checkpoint_interval: int = 50
+
+    def __post_init__(self):
+        from torchrl_hdt.train.selection import IMITATE, TRAIN_ON
+
+        if self.lfo_train_on not in TRAIN_ON:
+            raise ValueError(f"lfo_train_on must be one of {TRAIN_ON}, got {self.lfo_train_on!r}")
+        if not any(self.imitate_exploration is o or (isinstance(o, str) and self.imitate_exploration == o)
+                   for o in IMITATE):
+            raise ValueError(f"imitate_exploration must be one of {IMITATE}, got {self.imitate_exploration!r}")
+        if self.autocast not in (True, False, "auto"):
+            raise ValueError(f"autocast must be True, False or 'auto', got {self.autocast!r}")
+        n, g = self.lfo_episodes_per_iteration, self.lfo_greedy_episodes
+        if not 0 <= g < n or (self.lfo_train_on == "improving" and g == 0):
+            raise ValueError(f"lfo_greedy_episodes={g} must be in [0, {n}) (lfo_episodes_per_iteration), "
+                             "and >= 1 for lfo_train_on='improving'")
+        if not 0 < self.lfo_top_fraction <= 1:
+            raise ValueError(f"lfo_top_fraction must be in (0, 1], got {self.lfo_top_fraction}")
+        if not 0 <= self.eps <= 1:
+            raise ValueError(f"eps must be a rate in [0, 1], got {self.eps}")
+        if self.validation_tasks < -1:
+            raise ValueError(f"validation_tasks must be >= 0 (or -1: a fifth), got {self.validation_tasks}")
+        positive = ("episodes_per_task", "demos_per_task", "context", "batch_per_task", "updates_per_iteration",
+                    "il_batch_size", "lfo_episodes_per_iteration", "lfo_batch_size", "eval_episodes",
+                    "checkpoint_interval")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("pretrain_iterations", "hypernet_iterations", "il_iterations", "lfo_iterations",
+                     "lfo_updates_per_iteration", "warmup_steps"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
     def replace(self, **changes) -> "PipelineConfig":
         return replace(self, **changes)

@@ -12,7 +12,7 @@ from typing import Sequence
 import torch
 
 from torchrl_hdt.collectors.online import make_rollout_env
-from torchrl_hdt.envs.suite import Suite
+from torchrl_hdt.envs.suite import Suite, seed_episodes
 from torchrl_hdt.modules import RolloutContext
 
 __all__ = ["evaluate", "first_success", "data_efficiency"]
@@ -20,7 +20,8 @@ __all__ = ["evaluate", "first_success", "data_efficiency"]
 
 @torch.no_grad()
 def evaluate(suite: Suite, task, actor, target_return: float, episodes: int = 10, seed: int = 0,
-             context: int = 20, env=None, autocast: bool | str = False) -> dict:
+             context: int = 20, env=None, autocast: bool | str = False,
+             seeds: Sequence[int] | None = None) -> dict:
     """Greedy rollouts of ``actor`` (a window actor) on ``task``, all episodes as one env batch.
 
     Args:
@@ -34,15 +35,19 @@ def evaluate(suite: Suite, task, actor, target_return: float, episodes: int = 10
         env: an existing batch of ``episodes`` envs of ``task`` (from
             :func:`~torchrl_hdt.collectors.make_rollout_env`) to reuse.
         autocast: bf16 autocast for the policy (``True``, ``False`` or ``"auto"``).
+        seeds: one env seed per episode (e.g. from
+            :func:`~torchrl_hdt.train.protocol.episode_seeds`), used instead of ``seed``.
 
     Returns:
         ``{"success_rate", "mean_return", "success": [bool per episode], "return": [...]}``.
     """
     own_env = env is None
     if own_env:
-        env = make_rollout_env(suite, task, episodes, target_return, seed=seed)
-    else:
+        env = make_rollout_env(suite, task, episodes if seeds is None else len(seeds), target_return, seed=seed)
+    elif seeds is None:
         env.set_seed(seed)
+    if seeds is not None:
+        seed_episodes(env, list(seeds))
     policy = RolloutContext(actor, context, suite.obs_dim, suite.act_dim, autocast=autocast)
     was_training = actor.training
     actor.eval()
@@ -52,7 +57,7 @@ def evaluate(suite: Suite, task, actor, target_return: float, episodes: int = 10
         actor.train(was_training)
         if own_env:
             env.close()
-    reward, success = td["next", "reward"], td["next", "success"]
+    reward, success = td["next", "reward"], td.get(("next", "success"), None)
     ok = suite.episode_success(reward, success)
     returns = reward.sum((-2, -1))
     return {"success_rate": ok.float().mean().item(), "mean_return": returns.mean().item(),

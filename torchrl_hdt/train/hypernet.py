@@ -15,11 +15,11 @@ __all__ = ["train_hypernetwork"]
 
 def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: ExpertDataset,
                        cfg: PipelineConfig, directory: str | Path, seed: int = 0, logger=None,
-                       progress: bool = True) -> dict:
+                       progress: bool = True, tasks: list | None = None) -> dict:
     """Only the hypernetwork learns: every window's adapters are generated from a demonstration of
     its task (without actions), per sample. The DT's weights get no gradient and stay bit-identical.
     Resumable: the stage's checkpoint is ``<directory>/hypernet.pt``.
     """
     actor = make_hdt_actor(backbone, hypernet)
     return fit_offline("hypernet", actor, [hypernet], dataset, cfg, cfg.hypernet_iterations,
-                       directory, seed, logger, progress)
+                       directory, seed, logger, progress, tasks)

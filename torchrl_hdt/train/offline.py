@@ -19,9 +19,12 @@ from torchrl_hdt.train.stage import GeneratorState, Stage
 __all__ = ["fit_offline", "set_normalization"]
 
 
-def set_normalization(dataset: ExpertDataset, *modules: torch.nn.Module) -> None:
-    """Copies the training tasks' statistics of ``dataset`` into every module's ``normalizer``."""
-    stats = dataset.stats
+def set_normalization(dataset: ExpertDataset, *modules: torch.nn.Module, stats: dict | None = None) -> None:
+    """Copies the training tasks' statistics of ``dataset`` (or ``stats``, from
+    :func:`~torchrl_hdt.data.dataset.compute_stats`) into every module's ``normalizer``."""
+    stats = dataset.stats if stats is None else stats
+    stats = {k: torch.as_tensor(v, dtype=torch.float32) if k in ("obs_loc", "obs_scale") else v
+             for k, v in stats.items()}
     for m in modules:
         if m is not None:
             m.normalizer.set(stats["obs_loc"], stats["obs_scale"], stats["return_scale"])
@@ -29,8 +32,9 @@ def set_normalization(dataset: ExpertDataset, *modules: torch.nn.Module) -> None
 
 def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.nn.Module],
                 dataset: ExpertDataset, cfg: PipelineConfig, iterations: int, directory: str | Path,
-                seed: int = 0, logger=None, progress: bool = True) -> dict:
-    """Trains the parameters of ``trained`` modules (everything else in ``actor`` stays frozen).
+                seed: int = 0, logger=None, progress: bool = True, tasks: list | None = None) -> dict:
+    """Trains the parameters of ``trained`` modules (everything else in ``actor`` stays frozen) on
+    windows of ``tasks`` (default: the dataset's training tasks).
 
     Returns the stage's result (see :meth:`Stage.run`).
     """
@@ -39,7 +43,7 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     for p in actor.parameters():
         p.requires_grad_(id(p) in trained_ids)
     params = [p for m in trained for p in m.parameters()]
-    sampler = MultiTaskSampler(dataset, batch_per_task=cfg.batch_per_task, context=cfg.context,
+    sampler = MultiTaskSampler(dataset, tasks, batch_per_task=cfg.batch_per_task, context=cfg.context,
                                seed=seed)
     learner = Learner(ActionMSELoss(actor), params, lr=cfg.lr, weight_decay=cfg.weight_decay,
                       warmup_steps=cfg.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast)

@@ -16,7 +16,7 @@ from typing import Any
 from torch import nn
 
 from torchrl_hdt.data.collect import collect
-from torchrl_hdt.data.dataset import ExpertDataset
+from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, write_json
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.presets import build_model, get_preset
@@ -24,9 +24,10 @@ from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
 from torchrl_hdt.train.hypernet import train_hypernetwork
 from torchrl_hdt.train.offline import set_normalization
 from torchrl_hdt.train.pretrain import pretrain_dt
+from torchrl_hdt.train.protocol import settings_key, task_splits
 
 __all__ = ["arg", "parse_args", "PipelineArgs", "pipeline_config", "config_tag", "suite_kwargs", "Offline",
-           "run_offline"]
+           "offline_keys", "run_offline", "adaptation_tasks"]
 
 
 def arg(default: Any, help: str):
@@ -87,6 +88,25 @@ def config_tag(cfg: PipelineConfig) -> str:
     return hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
 
 
+def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] = "") -> list[str]:
+    """The tasks to adapt to: ``names`` (comma-separated or a list; default: every test task),
+    checked before any work starts: unknown names, repeats and tasks the offline stages train on
+    (adapting to those is not adaptation) are refused; validation tasks are allowed."""
+    names = [n for n in (names.split(",") if isinstance(names, str) else names) if n]
+    splits = task_splits(suite, None if cfg.validation_tasks < 0 else cfg.validation_tasks)
+    if not names:
+        return [t.name for t in splits["test"]]
+    if len(set(names)) != len(names):
+        raise ValueError(f"--tasks repeats a task: {names}")
+    trained = {t.name for t in splits["train"]}
+    for name in names:
+        suite.task(name)  # unknown names raise
+        if name in trained:
+            raise ValueError(f"task {name!r} is a training task (the offline stages learn it): adapt to a "
+                             f"test task or a validation task ({', '.join(t.name for t in splits['validation'])})")
+    return names
+
+
 def suite_kwargs(args) -> dict:
     """Suite constructor options from the examples' ``--suite-kwargs`` (JSON) and ``--episode-steps``."""
     kwargs = json.loads(args.suite_kwargs) if args.suite_kwargs else {}
@@ -99,20 +119,46 @@ def suite_kwargs(args) -> dict:
 
 @dataclass
 class Offline:
-    """What the offline stages produce."""
+    """What the offline stages produce: the trained models, the task splits they were trained on
+    (``splits["train"]``; ``"validation"`` and ``"test"`` were never trained on) and ``key``, the
+    settings key naming everything that made them."""
 
     suite: Suite
     dataset: ExpertDataset
     spec: HDTSpec
     backbone: nn.Module
     hypernet: nn.Module | None
+    splits: dict = field(default_factory=dict)
+    key: str = ""
+
+
+#: the settings each offline stage reads (a change trains that stage anew in its own directory)
+PRETRAIN_SETTINGS = ("context", "batch_per_task", "lr", "weight_decay", "warmup_steps", "grad_clip",
+                     "updates_per_iteration", "autocast")
+
+
+def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_tasks, seed: int) -> tuple[str, str]:
+    """``(pretrain key, hypernetwork key)``: what made each offline checkpoint (its settings, the
+    backbone / adapter / hypernetwork specs, the dataset's settings, the training tasks and the
+    seed), so changing any of them never reuses a model made otherwise. Iteration counts are left
+    out: a longer run extends a stage and a shorter one is refused by the stage itself."""
+    settings = {k: getattr(cfg, k) for k in PRETRAIN_SETTINGS}
+    pretrain = settings_key(settings, spec.backbone, spec.finetune == "prompt", dataset_meta,
+                            [t.name for t in train_tasks], seed)
+    return pretrain, settings_key(pretrain, spec.adapter, spec.hypernet)
 
 
 def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
                 workers: int = 2, seed: int = 0, logger=None, train_hypernet: bool = True,
                 progress: bool = True, suite_kwargs: dict | None = None) -> Offline:
     """Collects (or resumes) the expert data, builds ``cfg.model``, pre-trains the DT and trains the
-    hypernetwork; every step resumes from its checkpoint and is a no-op once done.
+    hypernetwork on the training tasks less the validation split (``cfg.validation_tasks``, see
+    :func:`~torchrl_hdt.train.protocol.task_splits`); every step resumes from its checkpoint and is
+    a no-op once done.
+
+    Checkpoints go to ``<run_dir>/checkpoints/pretrain-<key>/`` and ``hypernet-<key>/``, keyed by
+    :func:`offline_keys`: models with the same backbone and settings (HDT, HDT-Rand, HDT-IA3 and
+    DT) share one pre-trained DT, and a changed setting trains anew.
 
     ``suite_kwargs`` (e.g. ``{"max_episode_steps": 100}``) build the suite, for the data and the
     online episodes alike."""
@@ -122,12 +168,22 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
             noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
             suite_kwargs=suite_kwargs)
     dataset = ExpertDataset(data_dir)
+    splits = task_splits(suite, None if cfg.validation_tasks < 0 else cfg.validation_tasks)
+    train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
     spec = get_preset(cfg.model)
     backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)
-    set_normalization(dataset, backbone, hypernet)
-    ckpt_dir = Path(run_dir) / "checkpoints" / cfg.model
-    pretrain_dt(spec, backbone, dataset, cfg, ckpt_dir, seed=seed, logger=logger, progress=progress)
+    meta = {k: v for k, v in dataset.meta.items() if k != "task_names"}
+    pretrain_key, hypernet_key = offline_keys(cfg, spec, meta, train, seed)
+    ckpt = Path(run_dir) / "checkpoints"
+    stats_path = ckpt / f"pretrain-{pretrain_key}" / "stats.json"
+    if not stats_path.is_file():  # normalisation from the training tasks only (not the validation ones)
+        write_json(stats_path, compute_stats(dataset, train))
+    set_normalization(dataset, backbone, hypernet, stats=json.loads(stats_path.read_text()))
+    pretrain_dt(spec, backbone, dataset, cfg, ckpt / f"pretrain-{pretrain_key}", seed=seed, logger=logger,
+                progress=progress, tasks=train)
+    key = pretrain_key
     if hypernet is not None and train_hypernet:
-        train_hypernetwork(backbone, hypernet, dataset, cfg, ckpt_dir, seed=seed, logger=logger,
-                           progress=progress)
-    return Offline(suite, dataset, spec, backbone, hypernet)
+        train_hypernetwork(backbone, hypernet, dataset, cfg, ckpt / f"hypernet-{hypernet_key}", seed=seed,
+                           logger=logger, progress=progress, tasks=train)
+        key = hypernet_key
+    return Offline(suite, dataset, spec, backbone, hypernet, splits, key)

@@ -15,7 +15,8 @@ __all__ = ["pretrain_dt"]
 
 
 def pretrain_dt(spec: HDTSpec, backbone: nn.Module, dataset: ExpertDataset, cfg: PipelineConfig,
-                directory: str | Path, seed: int = 0, logger=None, progress: bool = True) -> dict:
+                directory: str | Path, seed: int = 0, logger=None, progress: bool = True,
+                tasks: list | None = None) -> dict:
     """Trains every parameter of ``backbone`` on M windows of every training task per update.
 
     With ``spec.finetune == "prompt"`` (PDT) the batch's demonstration (without actions) is the
@@ -23,4 +24,4 @@ def pretrain_dt(spec: HDTSpec, backbone: nn.Module, dataset: ExpertDataset, cfg:
     """
     actor = make_pdt_actor(backbone) if spec.finetune == "prompt" else make_dt_actor(backbone)
     return fit_offline("pretrain", actor, [backbone], dataset, cfg, cfg.pretrain_iterations,
-                       directory, seed, logger, progress)
+                       directory, seed, logger, progress, tasks)

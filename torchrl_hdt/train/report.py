@@ -7,7 +7,20 @@ from typing import Sequence
 
 from torchrl_hdt.data.dataset import write_json
 
-__all__ = ["print_table", "save_results", "save_plot"]
+__all__ = ["print_table", "save_results", "save_plot", "task_rows"]
+
+
+def task_rows(results) -> list[dict]:
+    """The examples' rows from :func:`~torchrl_hdt.train.runner.run_adaptation`'s results: per
+    task the mean success before / after over seeds, data efficiency, and every seed's result."""
+    from torchrl_hdt.train.evaluate import data_efficiency
+
+    by_task: dict[str, list] = {}
+    for r in results:
+        by_task.setdefault(r.task, []).append(r)
+    return [{"task": task, "before": sum(r.before for r in rs) / len(rs), "after": sum(r.after for r in rs) / len(rs),
+             "episodes_to_first_success": data_efficiency([r.first_success for r in rs]),
+             "seeds": [r.to_dict() for r in rs]} for task, rs in by_task.items()]
 
 
 def _fmt(v) -> str:

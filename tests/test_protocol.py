@@ -1,0 +1,87 @@
+"""The evaluation protocol: splits, per-episode seeds, settings keys (and the offline stages' use of them)."""
+import pytest
+import torch
+
+from torchrl_hdt.envs.suite import get_suite
+from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train.protocol import STAGES, episode_seeds, settings_key, task_splits, validation_size
+
+
+@pytest.mark.parametrize("suite_name, sizes", [("pointmaze", (40, 10, 10)), ("metaworld-ml45", (36, 9, 5))])
+def test_splits_are_disjoint_and_deterministic(suite_name, sizes):
+    suite = get_suite(suite_name)
+    splits = task_splits(suite)
+    assert tuple(len(splits[k]) for k in ("train", "validation", "test")) == sizes
+    names = [{t.name for t in splits[k]} for k in ("train", "validation", "test")]
+    assert not (names[0] & names[1]) and not (names[0] & names[2]) and not (names[1] & names[2])
+    assert names[1] <= {t.name for t in suite.tasks_in("train")}  # carved from the training tasks
+    assert task_splits(suite) == splits and task_splits(suite, seed=1) != splits
+    assert len(task_splits(suite, 0)["validation"]) == 0
+    with pytest.raises(ValueError, match="n_validation"):
+        task_splits(suite, len(suite.tasks_in("train")))
+
+
+def test_validation_size():
+    assert [validation_size(n) for n in (0, 1, 2, 10, 50)] == [0, 0, 1, 2, 10]
+
+
+def test_no_two_episodes_of_a_run_share_a_seed():
+    seeds = [s for seed in range(3) for task in range(50, 60) for stage in STAGES for it in range(5)
+             for s in episode_seeds(seed, task, stage, it, 10)]
+    assert len(seeds) == len(set(seeds)) == 3 * 10 * len(STAGES) * 5 * 10
+    assert all(0 <= s < 2 ** 62 for s in seeds)
+    for bad in (dict(stage="train"), dict(seed=-1)):
+        kwargs = dict(seed=0, task_id=0, stage="online", iteration=0, n_envs=2) | bad
+        with pytest.raises(ValueError):
+            episode_seeds(**kwargs)
+
+
+def test_settings_key_changes_with_any_setting():
+    cfg = get_pipeline_preset("tiny")
+    assert settings_key(cfg) == settings_key(cfg.replace())
+    assert len({settings_key(cfg), settings_key(cfg.replace(lr=0.5)), settings_key(cfg, "x")}) == 3
+
+
+def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch):
+    from torchrl_hdt.data import sampler as sampler_module
+    from torchrl_hdt.train import pipeline
+
+    seen = []
+    init = sampler_module.MultiTaskSampler.__init__
+
+    def recording_init(self, dataset, tasks=None, *args, **kwargs):
+        init(self, dataset, tasks, *args, **kwargs)
+        seen.append({t.name for t in self.tasks})
+
+    monkeypatch.setattr(sampler_module.MultiTaskSampler, "__init__", recording_init)
+    cfg = get_pipeline_preset("tiny")
+    suite = get_suite("pointmaze")
+    splits = task_splits(suite)
+    off = pipeline.run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", workers=1, progress=False,
+                               suite_kwargs={"max_episode_steps": 20})
+    validation = {t.name for t in splits["validation"]}
+    assert len(seen) == 2 and all(s == {t.name for t in splits["train"]} for s in seen)
+    assert all(not (s & validation) for s in seen)
+    assert off.splits["validation"] == splits["validation"]
+    stats = next((tmp_path / "checkpoints").glob("pretrain-*/stats.json")).read_text()
+    assert not any(name in stats for name in validation)  # normalisation without them too
+
+
+def test_a_changed_offline_setting_never_reuses_a_checkpoint(tmp_path):
+    from torchrl_hdt.train.pipeline import run_offline
+
+    cfg = get_pipeline_preset("tiny")
+    common = dict(workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
+    run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
+    first = {p.name for p in (tmp_path / "checkpoints").iterdir()}
+    again = run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
+    assert {p.name for p in (tmp_path / "checkpoints").iterdir()} == first  # same settings: reused
+    changed = run_offline("pointmaze", cfg.replace(lr=3e-4), tmp_path, tmp_path / "data", **common)
+    dirs = {p.name for p in (tmp_path / "checkpoints").iterdir()}
+    assert len(dirs) == 4 and first < dirs and changed.key != again.key
+    other_data = run_offline("pointmaze", cfg, tmp_path, tmp_path / "data25", workers=1, progress=False,
+                             suite_kwargs={"max_episode_steps": 25})
+    assert other_data.key not in (again.key, changed.key)  # other episode lengths: other models
+    for a, b in zip(again.backbone.parameters(), changed.backbone.parameters()):
+        assert a.shape == b.shape
+    assert any(not torch.equal(a, b) for a, b in zip(again.backbone.parameters(), changed.backbone.parameters()))

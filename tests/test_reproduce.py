@@ -1,0 +1,81 @@
+"""The reproduction command end to end at the tiny scale: every method, both settings, every rule."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from torchrl_hdt.reproduce import summary_rows
+from torchrl_hdt.train.methods import METHODS
+from torchrl_hdt.train.selection import LFO_RULES
+from torchrl_hdt.train.tables import ROW_KEYS
+
+ARGS = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--tasks", "s3_2-g1_1", "--seeds", "0", "1",
+        "--train-tasks", "2", "--rules", *LFO_RULES, "--il-curve", "1", "--quiet"]
+
+
+def reproduce(run_dir, *extra):
+    return subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--run-dir", str(run_dir), *ARGS, *extra],
+                          capture_output=True, text=True, timeout=1200)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("reproduce")
+    return run_dir, reproduce(run_dir)
+
+
+def test_every_method_and_rule_gets_a_row(run):
+    run_dir, proc = run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = run_dir / "pointmaze-goal-observable-tiny" / "results-test"
+    result = json.loads((out / "results.json").read_text())
+    rows = result["rows"]
+    assert len(rows) == len(METHODS) * len(LFO_RULES)
+    assert {(r["method"], r["rule"]) for r in rows} == {(m.label, r) for m in METHODS.values() for r in LFO_RULES}
+    for r in rows:
+        assert set(ROW_KEYS) <= set(r) and r["seeds"] == [0, 1] and r["split"] == "test"
+        for k in ("train", "no_ft", "meta_il", "meta_lfo"):
+            assert 0.0 <= r[k] <= 1.0
+    params = {r["method"]: r["finetuned"] for r in rows}
+    assert params["HDT"] == params["HDT-Rand"] > params["HDT-IA3"] and params["DT (full fine-tuning)"] > params["HDT"]
+    assert result["meta"]["splits"]["validation"] and result["meta"]["machine"]
+    assert set(result["meta"]["tasks"]) == {"s3_2-g1_1"}
+    for figure in ("lfo_success_vs_episodes.png", "lfo_per_task.png", "il_success_vs_updates.png", "tsne_adapters.png"):
+        assert (out / figure).stat().st_size > 5_000, figure
+    assert result["meta"]["tsne"]["tasks"] == 60
+    table = (out / "table.md").read_text()
+    assert "| HDT | reward |" in table and "Test meta-LfO" in table
+
+
+def test_rerun_trains_nothing_and_gives_the_same_rows(run):
+    run_dir, first = run
+    out = run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json"
+    rows = json.loads(out.read_text())["rows"]
+    again = reproduce(run_dir)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "iterations in" not in again.stderr  # every stage and result read back
+    assert json.loads(out.read_text())["rows"] == rows
+    assert first.stdout.split("wall time")[1].split("\n", 1)[1] == again.stdout.split("wall time")[1].split("\n", 1)[1]
+
+
+def test_summary_reads_stored_rows(run, tmp_path):
+    run_dir, _ = run
+    out = run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json"
+    (tmp_path / "x.json").write_text(out.read_text())
+    rows = summary_rows(tmp_path, "pointmaze")
+    assert len(rows) == len(METHODS) * len(LFO_RULES) and set(rows[0]) == set(ROW_KEYS)
+    assert summary_rows(tmp_path, "metaworld-ml45") == []
+    proc = subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--summary", "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and isinstance(json.loads(proc.stdout)["rows"], list)
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--methods", "hdt", "bc"], "unknown method 'bc'"), (["--rules", "best"], "unknown meta-LfO rule"),
+    (["--suite", "nope"], "unknown suite"), (["--tasks", "s3_3-g1_1"], "are not test tasks"),
+    (["--seeds", "0", "0"], "repeats"), (["--set", "lfo_train_on=best"], "lfo_train_on")])
+def test_bad_options_fail_at_once(tmp_path, extra, message):
+    proc = reproduce(tmp_path, *extra)
+    assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
+    assert not any(tmp_path.iterdir())  # nothing started

@@ -1,0 +1,105 @@
+"""run_adaptation: every setting end to end (tiny), resume, distinct seeds, the reward-only rule."""
+import json
+import sys
+
+import pytest
+import torch
+from torchrl.envs.transforms import ExcludeTransform
+
+from torchrl_hdt.collectors.online import make_rollout_env
+from torchrl_hdt.envs import suite as suite_module
+from torchrl_hdt.train import adapt, demo_without_actions, get_pipeline_preset, meta_lfo, prepare_adaptation
+from torchrl_hdt.train.pipeline import run_offline
+from torchrl_hdt.train.runner import TaskResult, adaptation_dir, run_adaptation
+from torchrl_hdt.train.selection import rule_settings
+
+T = 20
+TASK = "s3_2-g1_1"
+CFG = get_pipeline_preset("tiny").replace(lfo_episodes_per_iteration=2, eval_episodes=2)
+
+
+@pytest.fixture(scope="module")
+def offline(tmp_path_factory):
+    root = tmp_path_factory.mktemp("offline")
+    return run_offline("pointmaze", CFG, root, root / "data", workers=1, progress=False,
+                       suite_kwargs={"max_episode_steps": T})
+
+
+@pytest.mark.parametrize("setting", ["no-ft", "meta-il", "meta-lfo"])
+def test_every_setting_runs_and_resumes(offline, tmp_path, setting):
+    kwargs = dict(il_curve=[1]) if setting == "meta-il" else {}
+    results = run_adaptation(offline, CFG, setting, [TASK], [0, 1], tmp_path, progress=False, **kwargs)
+    assert [(r.task, r.seed, r.setting) for r in results] == [(TASK, 0, setting), (TASK, 1, setting)]
+    for r in results:
+        assert 0 <= r.before <= 1 and 0 <= r.after <= 1
+        stored = json.loads((tmp_path / TASK / f"seed{r.seed}" / "result.json").read_text())
+        assert TaskResult(**stored) == r
+    if setting == "meta-lfo":
+        assert [c[0] for c in results[0].curve] == [2, 4]  # online episodes after each iteration
+    if setting == "meta-il":
+        assert [c[0] for c in results[0].curve] == [0, 1, CFG.il_iterations]
+    if setting == "no-ft":
+        assert all(r.before == r.after for r in results)
+    again = run_adaptation(offline, CFG, setting, [TASK], [0, 1], tmp_path, progress=False, **kwargs)
+    assert again == results  # finished (task, seed)s are read back, not rerun
+
+
+def test_no_two_episodes_of_a_run_share_a_seed(offline, tmp_path, monkeypatch):
+    seeds = []
+    seed_episodes = suite_module.seed_episodes
+
+    def recording(env, values):
+        seeds.extend(values)
+        seed_episodes(env, values)
+
+    monkeypatch.setattr(adapt, "seed_episodes", recording)
+    monkeypatch.setattr(sys.modules["torchrl_hdt.train.evaluate"], "seed_episodes", recording)
+    for setting in ("meta-il", "meta-lfo"):
+        run_adaptation(offline, CFG, setting, [TASK, "s3_4-g4_6"], [0, 1, 2], tmp_path / setting, progress=False)
+    # per (task, seed): meta-IL 2 evaluations; meta-LfO 2 evaluations and 2 iterations; 2 envs each
+    assert len(seeds) == 2 * 3 * 2 * (2 + 4)
+    lfo = seeds[2 * 3 * 2 * 2:]
+    assert len(set(lfo)) == len(lfo)  # within one setting's run every episode is new
+    il = seeds[:2 * 3 * 2 * 2]
+    assert len(set(il)) == len(il)
+
+
+def test_bad_arguments_fail_before_any_work(offline, tmp_path):
+    for kwargs, match in [(dict(setting="meta-rl"), "setting"), (dict(seeds=[0, 0]), "seeds"),
+                          (dict(seeds=[-1]), "seeds"), (dict(init="zeros"), "init"),
+                          (dict(tasks=[TASK, TASK]), "repeat"), (dict(tasks=["s9_9-g9_9"]), "unknown task")]:
+        args = dict(setting="meta-lfo", tasks=[TASK], seeds=[0], init="hypernet") | kwargs
+        with pytest.raises(ValueError, match=match):
+            run_adaptation(offline, CFG, args["setting"], args["tasks"], args["seeds"], tmp_path, init=args["init"])
+    assert not any(tmp_path.iterdir())
+
+
+def test_adaptation_dir_names_the_settings(offline, tmp_path):
+    a = adaptation_dir(tmp_path, offline, CFG, "meta-lfo")
+    assert a == adaptation_dir(tmp_path, offline, CFG.replace(), "meta-lfo")
+    assert a != adaptation_dir(tmp_path, offline, CFG.replace(eps=0.5), "meta-lfo")
+    assert a != adaptation_dir(tmp_path, offline, CFG, "meta-lfo", init="random")
+
+
+def test_reward_only_rule_never_reads_success(offline, tmp_path, monkeypatch):
+    """The default rule trains on an env whose episodes carry no ("next", "success") at all, under a
+    success criterion that, like Meta-World's, needs that signal."""
+    monkeypatch.setattr(type(offline.suite), "episode_success",
+                        lambda self, reward, success: success.squeeze(-1).sum(-1) > 5)
+    cfg = CFG.replace(**rule_settings("reward", CFG.lfo_episodes_per_iteration), lfo_iterations=3)
+    demo = demo_without_actions(offline.dataset.demos(TASK)[0])
+    env = make_rollout_env(offline.suite, TASK, cfg.lfo_episodes_per_iteration, float(demo["return_to_go"][0]))
+    env.append_transform(ExcludeTransform("success"))
+    adaptation = prepare_adaptation(offline.spec, offline.backbone, offline.hypernet, demo)
+    psi = [p.detach().clone() for p in adaptation.parameters()]
+    out = meta_lfo(adaptation, offline.suite, TASK, demo, cfg, tmp_path, env=env, progress=False)
+    assert len(out["history"]) == 3
+    assert all(h["success_rate"] is None for h in out["history"])  # not even for bookkeeping
+    assert sum(h["updates"] for h in out["history"]) > 0 or all(h["selected"] == 0 for h in out["history"])
+    if any(h["updates"] for h in out["history"]):
+        assert any(not torch.equal(a, b) for a, b in zip(psi, adaptation.parameters()))
+    # a privileged rule on the same env needs the signal the reward-only rule never read
+    with pytest.raises(ValueError, match="success"):
+        meta_lfo(prepare_adaptation(offline.spec, offline.backbone, offline.hypernet, demo), offline.suite,
+                 TASK, demo, cfg.replace(**rule_settings("success", 2)), tmp_path / "s", env=env, progress=False)
+    env.close()

@@ -1,0 +1,241 @@
+"""Reproduce the paper's comparison: every method, one command, an honest protocol.
+
+    python -m torchrl_hdt.reproduce --suite pointmaze --scale small               # the test split
+    python -m torchrl_hdt.reproduce --suite pointmaze --scale small --split validation --set lfo_lr=1e-4
+    python -m torchrl_hdt.reproduce --suite pointmaze --summary --json            # stored tables only
+
+For every method (HDT, HDT-Rand, HDT-IA3, PDT, DT; ``--methods``) it trains the offline models
+once (shared where they agree: see :mod:`torchrl_hdt.train.methods`), evaluates the pre-trained
+model on training tasks (the paper's "Train" column), then adapts it to every task of the reported
+split in meta-IL and meta-LfO (``--settings``), the latter under each named rule (``--rules``:
+``reward`` reads rewards only, the default; ``success`` reads the success criterion; ``paper`` is
+Algorithm 2 as written; see :data:`~torchrl_hdt.train.selection.LFO_RULES`).
+
+The protocol (:mod:`torchrl_hdt.train.protocol`): the validation split is carved from the training
+tasks and held out of both offline stages; tune adaptation settings with ``--split validation``
+and report ``--split test`` once with the chosen ones. Every episode has its own seed. Everything
+resumes: run the same command again after an interruption.
+
+Writes ``<run-dir>/<suite>-<observation>-<scale>/results-<split>/``: ``table.md`` (the paper's
+Table 1 rows and per-task meta-LfO, Table 2), ``results.json`` (every row and every (task, seed)
+result), figures (success against online episodes, meta-IL against updates, per-task bars, t-SNE of
+the generated adapters); ``--docs`` also copies the tables and figures to
+``docs/results/reproduce/``, which ``--summary`` reads.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from torchrl_hdt.envs.suite import available_suites, get_suite
+from torchrl_hdt.precision import machine_summary
+from torchrl_hdt.presets import count_parameters
+from torchrl_hdt.train.adapt import demo_without_actions
+from torchrl_hdt.train.config import get_pipeline_preset
+from torchrl_hdt.train.figures import generated_adapters, plot_il_curves, plot_lfo_curves, plot_per_task, plot_tsne
+from torchrl_hdt.train.methods import METHODS, SCALES, get_method
+from torchrl_hdt.train.pipeline import run_offline
+from torchrl_hdt.train.protocol import SPLITS, task_splits
+from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
+from torchrl_hdt.train.selection import LFO_RULES, rule_settings
+from torchrl_hdt.train.tables import ROW_KEYS, markdown_per_task, markdown_table, per_task, summarize_row
+
+__all__ = ["main", "reproduce", "summary_rows"]
+
+log = logging.getLogger("torchrl_hdt")
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "results" / "reproduce"
+OBSERVATIONS = ("goal-observable", "goal-hidden")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m torchrl_hdt.reproduce", description=__doc__.split("\n")[0])
+    p.add_argument("--suite", default="pointmaze", help="pointmaze or metaworld-ml45 (default: pointmaze)")
+    p.add_argument("--scale", default="small", choices=SCALES, help="pipeline preset and model size (default: small)")
+    p.add_argument("--observation", default="", choices=("", *OBSERVATIONS),
+                   help="PointMaze: goal-observable (default) or goal-hidden; Meta-World is goal-hidden")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), help=f"subset of {', '.join(METHODS)}")
+    p.add_argument("--settings", nargs="+", default=["meta-il", "meta-lfo"], help="meta-il and/or meta-lfo")
+    p.add_argument("--rules", nargs="+", default=["reward"], help=f"meta-LfO rules: {', '.join(LFO_RULES)}")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="adaptation seeds (default: 0 1 2)")
+    p.add_argument("--split", default="test", choices=SPLITS[1:], help="the tasks reported (default: test)")
+    p.add_argument("--tasks", default="", help="comma-separated subset of the split's tasks")
+    p.add_argument("--train-tasks", type=int, default=10, help="training tasks evaluated for the Train column")
+    p.add_argument("--il-curve", nargs="*", type=int, default=[], help="meta-IL update counts evaluated too")
+    p.add_argument("--set", nargs="*", default=[], help="pipeline settings KEY=VALUE (PipelineConfig fields)")
+    p.add_argument("--episode-steps", type=int, default=0, help="episode length (0: the suite's)")
+    p.add_argument("--run-dir", default="runs/reproduce", help="data, checkpoints, results (default: runs/reproduce)")
+    p.add_argument("--workers", type=int, default=2, help="expert collection processes")
+    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    p.add_argument("--docs", action="store_true", help="also write the tables and figures to docs/results/reproduce/")
+    p.add_argument("--summary", action="store_true", help="print the stored tables, train nothing")
+    p.add_argument("--json", action="store_true", help="with --summary: one JSON object {'rows': [...]}")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p.parse_args(argv)
+
+
+def _observation(args) -> str:
+    if args.suite.startswith("metaworld"):
+        if args.observation == "goal-observable":
+            raise ValueError("Meta-World agents see the goal-hidden observation only")
+        return "goal-hidden"
+    return args.observation or "goal-observable"
+
+
+def _validate(args) -> None:
+    """Every option checked before any work starts."""
+    if args.suite not in available_suites():
+        raise ValueError(f"unknown suite {args.suite!r}; available: {', '.join(available_suites())}")
+    for m in args.methods:
+        get_method(m)
+    for r in args.rules:
+        if r not in LFO_RULES:
+            raise ValueError(f"unknown meta-LfO rule {r!r}; available: {', '.join(LFO_RULES)}")
+    for s in args.settings:
+        if s not in ("meta-il", "meta-lfo"):
+            raise ValueError(f"unknown setting {s!r}; use meta-il and/or meta-lfo")
+    for name, values in (("--methods", args.methods), ("--rules", args.rules), ("--settings", args.settings),
+                         ("--seeds", args.seeds)):
+        if len(set(values)) != len(values):
+            raise ValueError(f"{name} repeats a value: {values}")
+    if any(s < 0 for s in args.seeds):
+        raise ValueError(f"--seeds must be >= 0, got {args.seeds}")
+    if args.train_tasks < 0 or args.episode_steps < 0 or args.threads < 1 or args.workers < 1:
+        raise ValueError("--train-tasks and --episode-steps must be >= 0, --threads and --workers >= 1")
+
+
+def reproduce(args) -> dict:
+    """Runs (or resumes) the comparison; returns the written ``results.json`` object."""
+    _validate(args)
+    observation = _observation(args)
+    suite_kwargs = {"goal_observable": observation == "goal-observable"} if args.suite == "pointmaze" else {}
+    if args.episode_steps:
+        suite_kwargs["max_episode_steps"] = args.episode_steps
+    base = get_pipeline_preset(args.scale).override(args.set)
+    suite = get_suite(args.suite, **suite_kwargs)
+    splits = task_splits(suite, None if base.validation_tasks < 0 else base.validation_tasks)
+    split_of = {t.name: s for s, ts in splits.items() for t in ts}
+    tasks = [t.name for t in splits[args.split]]
+    if args.tasks:
+        wanted = args.tasks.split(",")
+        unknown = [t for t in wanted if t not in tasks]
+        if unknown:
+            raise ValueError(f"--tasks {unknown} are not {args.split} tasks of {args.suite} ({', '.join(tasks)})")
+        tasks = wanted
+    train_eval = [t.name for t in splits["train"][:: max(1, len(splits["train"]) // max(1, args.train_tasks))]]
+    train_eval = train_eval[:args.train_tasks]
+    name = f"{args.suite}-{observation}-{args.scale}"
+    root = Path(args.run_dir) / name
+    out = root / f"results-{args.split}"
+    from torchrl.record.loggers.csv import CSVLogger
+
+    logger = CSVLogger(exp_name="logs", log_dir=str(root))
+    progress = not args.quiet
+    rows, per_task_tables, lfo_curves, il_curves, raw, timing = [], {}, {}, {}, {}, {}
+    tsne = None
+    for method in map(get_method, args.methods):
+        tic = time.perf_counter()
+        cfg = base.replace(model=method.model(args.scale))
+        off = run_offline(args.suite, cfg, root, root / "data", args.workers, 0, logger,
+                          train_hypernet=method.init == "hypernet", progress=progress, suite_kwargs=suite_kwargs)
+        adapt_root = root / "adapt"
+
+        def run(setting, task_names, seeds, c=cfg, **kw):
+            return run_adaptation(off, c, setting, task_names, seeds,
+                                  adaptation_dir(adapt_root, off, c, setting, method.init), init=method.init,
+                                  logger=logger, progress=progress, **kw)
+
+        shared = {"no-ft-train": run("no-ft", train_eval, args.seeds[:1]) if train_eval else []}
+        if "meta-il" in args.settings:
+            shared["meta-il"] = run("meta-il", tasks, args.seeds, il_curve=args.il_curve)
+            il_curves[method.label] = shared["meta-il"]
+        counts = count_parameters(off.spec, suite.obs_dim, suite.act_dim)
+        labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
+                      split=args.split, finetuned=counts["finetuned"],
+                      finetuned_percent=round(counts["finetuned_percent"], 3))
+        rules = args.rules if "meta-lfo" in args.settings else [None]
+        for rule in rules:
+            results = dict(shared)
+            if rule is not None:
+                results["meta-lfo"] = run("meta-lfo", tasks, args.seeds, c=cfg.replace(**rule_settings(rule, cfg.lfo_episodes_per_iteration)))
+            label = method.label + (f" [{rule}]" if rule and len(rules) > 1 else "")
+            rows.append(summarize_row(results, rule=rule, **labels))
+            if rule is not None:
+                per_task_tables[label] = per_task(results["meta-lfo"])
+                lfo_curves[label] = results["meta-lfo"]
+            raw[label] = {k: [r.to_dict() for r in v] for k, v in results.items()}
+        if tsne is None and off.hypernet is not None and method.init == "hypernet" and method.name == "hdt":
+            demos = {t.name: demo_without_actions(off.dataset.demos(t.name)[0]) for t in suite.tasks}
+            path, tsne = plot_tsne(generated_adapters(off.hypernet, demos), split_of, out / "tsne_adapters.png",
+                                   f"generated adapters, {name}")
+        timing[method.label] = round(time.perf_counter() - tic, 1)
+
+    title = f"{name}, {args.split} tasks, seeds {args.seeds}"
+    figures = []
+    if lfo_curves:
+        figures.append(plot_lfo_curves(lfo_curves, out / "lfo_success_vs_episodes.png", f"meta-LfO: {title}"))
+        figures.append(plot_per_task(per_task_tables, out / "lfo_per_task.png", f"meta-LfO per task: {title}"))
+    if il_curves and args.il_curve:
+        figures.append(plot_il_curves(il_curves, out / "il_success_vs_updates.png", f"meta-IL: {title}"))
+    if tsne is not None:
+        figures.append(out / "tsne_adapters.png")
+    meta = {"suite": args.suite, "observation": observation, "scale": args.scale, "split": args.split,
+            "tasks": tasks, "train_tasks_evaluated": train_eval, "seeds": args.seeds,
+            "splits": {k: [t.name for t in v] for k, v in splits.items()},
+            "config": base.to_dict(), "set": args.set, "rules": {r: LFO_RULES[r] for r in args.rules},
+            "machine": machine_summary(), "torch_threads": torch.get_num_threads(), "wall_time_s": timing,
+            "tsne": tsne}
+    result = {"meta": meta, "rows": rows, "per_task": per_task_tables, "results": raw}
+    from torchrl_hdt.data.dataset import write_json
+
+    write_json(out / "results.json", result)
+    text = (f"# {title}\n\n{machine_summary()}; wall time per method (s): {timing}\n\n"
+            f"{markdown_table(rows)}\n\nPer task, meta-LfO: success before → after (data efficiency)\n\n"
+            f"{markdown_per_task(per_task_tables)}\n")
+    (out / "table.md").write_text(text)
+    print(text)
+    if args.docs:
+        DOCS.mkdir(parents=True, exist_ok=True)
+        stem = f"{name}-{args.split}"
+        write_json(DOCS / f"{stem}.json", result)
+        (DOCS / f"{stem}.md").write_text(text)
+        for fig in figures:
+            shutil.copyfile(fig, DOCS / f"{stem}-{Path(fig).name}")
+    return result
+
+
+def summary_rows(directory: str | Path = DOCS, suite: str | None = None) -> list[dict]:
+    """Every stored row (of ``docs/results/reproduce/*.json``), of one suite if given."""
+    rows = []
+    for path in sorted(Path(directory).glob("*.json")):
+        for row in json.loads(path.read_text())["rows"]:
+            if suite is None or row["suite"] == suite:
+                rows.append({k: row.get(k) for k in ROW_KEYS})
+    return rows
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    try:
+        if args.summary:
+            rows = summary_rows(DOCS, args.suite)
+            print(json.dumps({"rows": rows}, indent=1) if args.json else markdown_table(rows))
+            return
+        torch.set_num_threads(args.threads)
+        reproduce(args)
+    except ValueError as e:
+        sys.exit(f"error: {e}")
+    except KeyboardInterrupt:
+        sys.exit("interrupted: every finished (task, seed) and stage checkpoint is kept; "
+                 "the same command resumes")
+
+
+if __name__ == "__main__":
+    main()

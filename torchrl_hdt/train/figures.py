@@ -1,0 +1,148 @@
+"""The reproduction's figures: what a person would rather look at than read.
+
+* :func:`plot_lfo_curves`: success of the collected episodes against online episodes, one line per
+  method (paper Fig. 3 c);
+* :func:`plot_il_curves`: meta-IL greedy success against adapter updates (paper Fig. 3 b);
+* :func:`plot_per_task`: per-task success after meta-LfO, one bar per method;
+* :func:`generated_adapters` and :func:`plot_tsne`: the hypernetwork's generated adapter weights of
+  every task embedded with t-SNE (the appendix figure), coloured by split.
+
+Every function writes a PNG and returns its path; matplotlib runs headless (Agg).
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from torchrl_hdt.train.runner import TaskResult
+
+__all__ = ["plot_lfo_curves", "plot_il_curves", "plot_per_task", "generated_adapters", "plot_tsne"]
+
+
+def _figure(size=(7, 4.5)):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt, *plt.subplots(figsize=size)
+
+
+def _save(plt, fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _mean_curve(results: Sequence[TaskResult]) -> tuple[list, list]:
+    points = defaultdict(list)
+    for r in results:
+        for x, y in r.curve:
+            if y is not None:
+                points[x].append(y)
+    xs = sorted(points)
+    return xs, [float(np.mean(points[x])) for x in xs]
+
+
+def plot_lfo_curves(curves: dict[str, Sequence[TaskResult]], path: str | Path, title: str) -> Path:
+    """Mean (over tasks and seeds) success rate of the collected online episodes per method."""
+    plt, fig, ax = _figure()
+    for label, results in curves.items():
+        xs, ys = _mean_curve(results)
+        if xs:
+            ax.plot(xs, ys, marker="o", ms=3, label=label)
+    ax.set_xlabel("online episodes per task")
+    ax.set_ylabel("success rate of the collected episodes")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return _save(plt, fig, path)
+
+
+def plot_il_curves(curves: dict[str, Sequence[TaskResult]], path: str | Path, title: str) -> Path:
+    """Mean greedy success against meta-IL updates per method."""
+    plt, fig, ax = _figure()
+    for label, results in curves.items():
+        xs, ys = _mean_curve(results)
+        if xs:
+            ax.plot(xs, ys, marker="o", label=label)
+    ax.set_xlabel("adapter updates on the demonstration")
+    ax.set_ylabel("greedy success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return _save(plt, fig, path)
+
+
+def plot_per_task(tables: dict[str, list[dict]], path: str | Path, title: str, key: str = "after") -> Path:
+    """Grouped bars: per task, one bar per method (``key`` of :func:`~torchrl_hdt.train.tables.per_task`)."""
+    tasks = list(dict.fromkeys(r["task"] for rows in tables.values() for r in rows))
+    plt, fig, ax = _figure((max(7, 0.9 * len(tasks) + 2), 4.5))
+    width = 0.8 / max(1, len(tables))
+    for i, (label, rows) in enumerate(tables.items()):
+        values = {r["task"]: r[key] for r in rows}
+        ax.bar(np.arange(len(tasks)) + i * width, [values.get(t, 0.0) for t in tasks], width, label=label)
+    ax.set_xticks(np.arange(len(tasks)) + 0.4 - width / 2, tasks, rotation=40, ha="right", fontsize=8)
+    ax.set_ylabel("greedy success after meta-LfO")
+    ax.set_ylim(0, 1.05)
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    return _save(plt, fig, path)
+
+
+@torch.no_grad()
+def generated_adapters(hypernet: torch.nn.Module, demos: dict[str, "TensorDictBase"]) -> dict[str, torch.Tensor]:  # noqa: F821
+    """Every task's generated adapter weights, flattened: ``{task: [n_weights]}``.
+
+    Args:
+        hypernet: a trained hypernetwork.
+        demos: ``{task name: one demonstration [H]}`` (only observations, returns-to-go and
+            timesteps are read).
+    """
+    out = {}
+    for name, demo in demos.items():
+        obs = demo["observation"].float()[None]
+        timestep = demo["timestep"][None] if "timestep" in demo.keys() else torch.arange(obs.shape[1])[None]
+        weights = hypernet(obs, demo["return_to_go"].float()[None], timestep)
+        out[name] = torch.cat([w.reshape(-1) for w in weights]).float()
+    return out
+
+
+def plot_tsne(weights: dict[str, torch.Tensor], splits: dict[str, str], path: str | Path, title: str,
+              seed: int = 0) -> tuple[Path, dict]:
+    """t-SNE of the generated adapter weights, one point per task coloured by split.
+
+    Returns the path and a summary: the mean pairwise distance between tasks' weights relative to
+    their mean norm (``spread``: 0 means the hypernetwork writes the same adapters for every task).
+    """
+    from sklearn.manifold import TSNE
+
+    names = list(weights)
+    x = torch.stack([weights[n] for n in names]).numpy()
+    distances = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    norm = float(np.linalg.norm(x, axis=-1).mean())
+    spread = float(distances[np.triu_indices(len(names), 1)].mean() / max(norm, 1e-12)) if len(names) > 1 else 0.0
+    perplexity = float(min(30, max(2, len(names) - 1) / 3))
+    embedded = TSNE(2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(x)
+    plt, fig, ax = _figure((6.5, 5.5))
+    for split, colour in (("train", "tab:blue"), ("validation", "tab:orange"), ("test", "tab:red")):
+        idx = [i for i, n in enumerate(names) if splits.get(n) == split]
+        if idx:
+            ax.scatter(embedded[idx, 0], embedded[idx, 1], c=colour, label=f"{split} ({len(idx)})", s=28)
+            if split != "train":
+                for i in idx:
+                    ax.annotate(names[i], embedded[i], fontsize=6)
+    ax.set_title(f"{title}\nrelative spread of the weights: {spread:.3f}")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    return _save(plt, fig, path), {"spread": round(spread, 4), "tasks": len(names)}

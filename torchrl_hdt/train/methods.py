@@ -1,0 +1,58 @@
+"""The methods of the paper's comparison, each a model preset per scale and an adapter init.
+
+At one scale every method has the same backbone size (the small scale: 128/3/1, ``hdt-small``),
+so their rows compare like with like; HDT and HDT-Rand share one model, and every method but PDT
+shares one pre-trained DT (same backbone spec and settings: the offline checkpoints are keyed by
+what made them, see :func:`~torchrl_hdt.train.pipeline.offline_keys`).
+
+Examples:
+    >>> get_method("hdt-rand").model("small"), get_method("hdt-rand").init
+    ('hdt-small', 'random')
+    >>> get_method("pdt").model("paper")
+    'pdt'
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = ["Method", "METHODS", "SCALES", "get_method"]
+
+#: reproduction scales: the pipeline preset of the same name, and the model size column below
+SCALES = ("tiny", "small", "paper")
+
+
+@dataclass(frozen=True)
+class Method:
+    """A row of the comparison.
+
+    Args:
+        name: registry name (``--methods``).
+        label: the row label of the tables.
+        models: model preset per scale size (``"small"`` serves ``tiny`` too).
+        init: adapter initialisation, ``"hypernet"`` or ``"random"``.
+    """
+
+    name: str
+    label: str
+    models: dict = field(hash=False)
+    init: str = "hypernet"
+
+    def model(self, scale: str) -> str:
+        if scale not in SCALES:
+            raise ValueError(f"unknown scale {scale!r}; available: {', '.join(SCALES)}")
+        return self.models["paper" if scale == "paper" else "small"]
+
+
+METHODS: dict[str, Method] = {m.name: m for m in (
+    Method("hdt", "HDT", {"small": "hdt-small", "paper": "hdt"}),
+    Method("hdt-rand", "HDT-Rand", {"small": "hdt-small", "paper": "hdt"}, init="random"),
+    Method("hdt-ia3", "HDT-IA3", {"small": "hdt-ia3-small", "paper": "hdt-ia3"}),
+    Method("pdt", "PDT (prompt-tuning)", {"small": "pdt-small", "paper": "pdt"}),
+    Method("dt", "DT (full fine-tuning)", {"small": "dt-small", "paper": "dt"}),
+)}
+
+
+def get_method(name: str) -> Method:
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(METHODS)}")
+    return METHODS[name]

@@ -1,0 +1,179 @@
+"""The experiment loop of adaptation: every (task, seed) of one method in one setting, resumable.
+
+:func:`run_adaptation` is what the examples and the reproduction run after
+:func:`~torchrl_hdt.train.pipeline.run_offline`. For each task it takes ONE demonstration (its
+actions only in meta-IL), conditions on its return, builds what the method fine-tunes
+(:func:`~torchrl_hdt.train.adapt.prepare_adaptation`), evaluates greedily before, adapts, and
+evaluates again; every episode's seed comes from
+:func:`~torchrl_hdt.train.protocol.episode_seeds`. Each (task, seed) result is written atomically
+to ``<out_dir>/<task>/seed<seed>/result.json`` as soon as it is done, so an interrupted run
+resumes at the next one.
+
+Settings:
+
+* ``"no-ft"``: evaluation only (the paper's "Train" column on training tasks, "no-FT" on test
+  tasks);
+* ``"meta-il"``: Algorithm 4 on the demonstration's expert actions (optionally evaluated at
+  intermediate update counts: ``il_curve``);
+* ``"meta-lfo"``: Algorithm 2 from the demonstration without actions.
+
+Examples:
+    >>> from torchrl_hdt.train.runner import TaskResult
+    >>> TaskResult("s3_2-g1_1", 0, "meta-lfo", before=0.2, after=0.9).gain
+    0.7
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import torch
+
+from torchrl_hdt.collectors.online import make_rollout_env
+from torchrl_hdt.data.dataset import write_json
+from torchrl_hdt.envs.suite import Task
+from torchrl_hdt.train.adapt import demo_without_actions, meta_il, meta_lfo, prepare_adaptation
+from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.evaluate import evaluate, first_success
+from torchrl_hdt.train.pipeline import Offline
+from torchrl_hdt.train.protocol import episode_seeds, settings_key
+
+__all__ = ["SETTINGS", "TaskResult", "adaptation_dir", "run_adaptation"]
+
+SETTINGS = ("no-ft", "meta-il", "meta-lfo")
+log = logging.getLogger("torchrl_hdt")
+
+
+@dataclass
+class TaskResult:
+    """One (task, seed) of a setting: greedy success before and after adaptation, and how it went.
+
+    ``first_success``: 1-based online episode of the first success (meta-LfO; ``None``: none);
+    ``curve``: ``[(online episodes or updates, success rate), ...]`` (meta-LfO: of the collected
+    episodes; meta-IL: greedy, at the ``il_curve`` update counts).
+    """
+
+    task: str
+    seed: int
+    setting: str
+    before: float
+    after: float
+    before_return: float = 0.0
+    after_return: float = 0.0
+    first_success: int | None = None
+    curve: list = field(default_factory=list)
+    wall_s: float = 0.0
+
+    @property
+    def gain(self) -> float:
+        return round(self.after - self.before, 6)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, setting: str,
+                   init: str = "hypernet") -> Path:
+    """``<out_dir>/<setting>-<model>-<init>-<key>``: one directory per setting, method and
+    everything that made its models (the offline key) and its adaptation settings."""
+    return Path(out_dir) / f"{setting}-{cfg.model}-{init}-{settings_key(offline.key, cfg, setting, init)}"
+
+
+def _check(setting: str, init: str, seeds: Sequence[int]) -> None:
+    if setting not in SETTINGS:
+        raise ValueError(f"setting must be one of {SETTINGS}, got {setting!r}")
+    if init not in ("hypernet", "random"):
+        raise ValueError(f"init must be 'hypernet' or 'random', got {init!r}")
+    if not seeds or any(int(s) < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct non-negative integers, got {list(seeds)}")
+
+
+def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: Sequence[str | Task],
+                   seeds: Sequence[int], out_dir: str | Path, init: str = "hypernet", logger=None,
+                   progress: bool = True, il_curve: Sequence[int] = ()) -> list[TaskResult]:
+    """Adapts ``offline``'s model to every task and seed (see the module docstring).
+
+    Args:
+        offline: from :func:`~torchrl_hdt.train.pipeline.run_offline`.
+        cfg: the pipeline settings (``il_*``, ``lfo_*``, ``eps``, ``eval_episodes``).
+        setting: ``"no-ft"``, ``"meta-il"`` or ``"meta-lfo"``.
+        tasks: task names (any split; the caller decides which split it reports).
+        seeds: adaptation seeds.
+        out_dir: results go to ``<out_dir>/<task>/seed<seed>/`` (see :func:`adaptation_dir` for
+            a directory named by the settings).
+        init: ``"hypernet"`` (HDT) or ``"random"`` (HDT-Rand) adapters.
+        il_curve: meta-IL update counts below ``cfg.il_iterations`` at which to evaluate too.
+
+    Returns:
+        one :class:`TaskResult` per (task, seed), task-major.
+    """
+    _check(setting, init, seeds)
+    suite, out_dir = offline.suite, Path(out_dir)
+    tasks = [suite.task(t) for t in tasks]
+    if len({t.name for t in tasks}) != len(tasks):
+        raise ValueError(f"tasks repeat: {[t.name for t in tasks]}")
+    if setting == "meta-il" and any(not 0 < k < cfg.il_iterations for k in il_curve):
+        raise ValueError(f"il_curve points must be in (0, {cfg.il_iterations}), got {list(il_curve)}")
+    results = []
+    for task in tasks:
+        demo = offline.dataset.demos(task.name)[0]
+        lfo_demo = demo_without_actions(demo)  # checks the demo: keys, finite values
+        target = float(lfo_demo["return_to_go"][0])  # condition on the demonstration's return
+        for seed in seeds:
+            path = out_dir / task.name / f"seed{seed}" / "result.json"
+            if path.is_file():
+                results.append(TaskResult(**json.loads(path.read_text())))
+                continue
+            tic = time.perf_counter()
+            torch.manual_seed(episode_seeds(seed, task.task_id, "eval-before", 0, 1)[0])  # HDT-Rand's init
+            adaptation = prepare_adaptation(offline.spec, offline.backbone, offline.hypernet, lfo_demo, init=init)
+            n_eval, n_lfo = cfg.eval_episodes, cfg.lfo_episodes_per_iteration
+            eval_env = make_rollout_env(suite, task, n_eval, target)
+            lfo_env = None
+            if setting == "meta-lfo":  # one batch of envs serves both where the sizes agree
+                lfo_env = eval_env if n_lfo == n_eval else make_rollout_env(suite, task, n_lfo, target)
+
+            def greedy(stage: str, iteration: int = 0) -> dict:
+                return evaluate(suite, task, adaptation.actor, target, context=cfg.context, env=eval_env,
+                                autocast=cfg.autocast,
+                                seeds=episode_seeds(seed, task.task_id, stage, iteration, n_eval))
+
+            try:
+                before, curve, first = greedy("eval-before"), [], None
+                if setting == "no-ft":
+                    after = before
+                elif setting == "meta-il":
+                    name = f"meta_il-{task.name}-seed{seed}"
+                    stale = path.parent / f"{name}.pt"
+                    if il_curve and stale.exists():  # its curve points were not kept: redo it (short)
+                        stale.unlink()
+                    for i, k in enumerate(il_curve):  # the stage extends: k updates, then more
+                        meta_il(adaptation, demo, cfg.replace(il_iterations=k), path.parent, seed, logger,
+                                progress, name)
+                        curve.append((k, greedy("eval-curve", i)["success_rate"]))
+                    meta_il(adaptation, demo, cfg, path.parent, seed, logger, progress, name)
+                    after = greedy("eval-after")
+                    curve = [(0, before["success_rate"]), *curve, (cfg.il_iterations, after["success_rate"])]
+                else:
+                    lfo = meta_lfo(adaptation, suite, task, lfo_demo, cfg, path.parent, seed=seed, logger=logger,
+                                   progress=progress, name=f"meta_lfo-{task.name}-seed{seed}", env=lfo_env)
+                    after = greedy("eval-after")
+                    history = lfo["history"]
+                    first = first_success([h["success"] or [] for h in history])
+                    curve = [(h["episodes"], h["success_rate"]) for h in history]
+            finally:
+                eval_env.close()
+                if lfo_env is not None and lfo_env is not eval_env:
+                    lfo_env.close()
+            result = TaskResult(task.name, int(seed), setting, before["success_rate"], after["success_rate"],
+                                before["mean_return"], after["mean_return"], first, [list(c) for c in curve],
+                                round(time.perf_counter() - tic, 2))
+            write_json(path, result.to_dict())
+            results.append(result)
+            log.info("%s %s seed %d: success %.2f -> %.2f (%.0f s)", setting, task.name, seed,
+                     result.before, result.after, result.wall_s)
+    return results
