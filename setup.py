@@ -17,6 +17,7 @@ setup(
         "gymnasium-robotics>=1.4,<1.5",
         "tqdm>=4.60",
         "matplotlib>=3.7",
+        "scikit-learn>=1.3",  # t-SNE of the generated adapters (python -m torchrl_hdt.reproduce)
     ],
     extras_require={
         # the tests include the benchmarks' smoke run, whose peer is TorchRL's DTActor (HF GPT2)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import logging
 import random
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.train.pipeline import (PipelineArgs, adaptation_tasks, arg, parse_args, pipeline_config,
-                                        run_offline, suite_kwargs)
+                                        run_main, run_offline, suite_kwargs)
 from torchrl_hdt.train.report import print_table, save_plot, save_results, task_rows
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 
@@ -84,9 +83,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except ValueError as e:
-        sys.exit(f"error: {e}")
-    except KeyboardInterrupt:
-        sys.exit("interrupted: finished stages and (task, seed) results are kept; the same command resumes")
+    run_main(main)

@@ -69,3 +69,13 @@ def test_set_changes_a_setting_in_its_own_directory(lfo_run):
 def test_set_refuses_unknown_settings(tmp_path):
     proc = run("meta_lfo.py", tmp_path, "--set", "no_such_setting=1")
     assert proc.returncode != 0 and "unknown setting 'no_such_setting'" in proc.stderr
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--tasks", "s3_3-g1_1"], "is a training task"), (["--tasks", "s3_2-g1_1,s3_2-g1_1"], "repeats"),
+    (["--tasks", "s9_9-g1_1"], "unknown task"), (["--budget", "3"], "--budget must be a positive multiple"),
+    (["--set", "lfo_train_on=best"], "lfo_train_on must be one of")])
+def test_bad_options_fail_before_any_work(tmp_path, extra, message):
+    proc = run("meta_lfo.py", tmp_path, *[a for a in extra])
+    assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
+    assert not (tmp_path / "data").exists()  # refused before collection

@@ -45,7 +45,7 @@ def test_every_method_and_rule_gets_a_row(run):
         assert (out / figure).stat().st_size > 5_000, figure
     assert result["meta"]["tsne"]["tasks"] == 60
     table = (out / "table.md").read_text()
-    assert "| HDT | reward |" in table and "Test meta-LfO" in table
+    assert "| HDT | reward |" in table and "Test meta-LfO" in table and "Validation" not in table
 
 
 def test_rerun_trains_nothing_and_gives_the_same_rows(run):

@@ -28,7 +28,6 @@ import argparse
 import json
 import logging
 import shutil
-import sys
 import time
 from pathlib import Path
 
@@ -39,9 +38,9 @@ from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.train.adapt import demo_without_actions
 from torchrl_hdt.train.config import get_pipeline_preset
-from torchrl_hdt.train.figures import generated_adapters, plot_il_curves, plot_lfo_curves, plot_per_task, plot_tsne
+from torchrl_hdt.train.figures import generated_adapters, plot_curves, plot_per_task, plot_tsne
 from torchrl_hdt.train.methods import METHODS, SCALES, get_method
-from torchrl_hdt.train.pipeline import run_offline
+from torchrl_hdt.train.pipeline import run_main, run_offline
 from torchrl_hdt.train.protocol import SPLITS, task_splits
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 from torchrl_hdt.train.selection import LFO_RULES, rule_settings
@@ -179,10 +178,11 @@ def reproduce(args) -> dict:
     title = f"{name}, {args.split} tasks, seeds {args.seeds}"
     figures = []
     if lfo_curves:
-        figures.append(plot_lfo_curves(lfo_curves, out / "lfo_success_vs_episodes.png", f"meta-LfO: {title}"))
+        figures.append(plot_curves(lfo_curves, out / "lfo_success_vs_episodes.png", f"meta-LfO: {title}"))
         figures.append(plot_per_task(per_task_tables, out / "lfo_per_task.png", f"meta-LfO per task: {title}"))
     if il_curves and args.il_curve:
-        figures.append(plot_il_curves(il_curves, out / "il_success_vs_updates.png", f"meta-IL: {title}"))
+        figures.append(plot_curves(il_curves, out / "il_success_vs_updates.png", f"meta-IL: {title}",
+                                   "adapter updates on the demonstration", "greedy success rate"))
     if tsne is not None:
         figures.append(out / "tsne_adapters.png")
     meta = {"suite": args.suite, "observation": observation, "scale": args.scale, "split": args.split,
@@ -223,19 +223,13 @@ def summary_rows(directory: str | Path = DOCS, suite: str | None = None) -> list
 def main(argv=None) -> None:
     args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
-    try:
-        if args.summary:
-            rows = summary_rows(DOCS, args.suite)
-            print(json.dumps({"rows": rows}, indent=1) if args.json else markdown_table(rows))
-            return
-        torch.set_num_threads(args.threads)
-        reproduce(args)
-    except ValueError as e:
-        sys.exit(f"error: {e}")
-    except KeyboardInterrupt:
-        sys.exit("interrupted: every finished (task, seed) and stage checkpoint is kept; "
-                 "the same command resumes")
+    if args.summary:
+        rows = summary_rows(DOCS, args.suite)
+        print(json.dumps({"rows": rows}, indent=1) if args.json else markdown_table(rows))
+        return
+    torch.set_num_threads(args.threads)
+    reproduce(args)
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

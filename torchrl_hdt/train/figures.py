@@ -1,8 +1,7 @@
 """The reproduction's figures: what a person would rather look at than read.
 
-* :func:`plot_lfo_curves`: success of the collected episodes against online episodes, one line per
-  method (paper Fig. 3 c);
-* :func:`plot_il_curves`: meta-IL greedy success against adapter updates (paper Fig. 3 b);
+* :func:`plot_curves`: success of the collected episodes against online episodes, one line per
+  method (paper Fig. 3 c), or meta-IL greedy success against adapter updates (Fig. 3 b);
 * :func:`plot_per_task`: per-task success after meta-LfO, one bar per method;
 * :func:`generated_adapters` and :func:`plot_tsne`: the hypernetwork's generated adapter weights of
   every task embedded with t-SNE (the appendix figure), coloured by split.
@@ -17,10 +16,11 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 
 from torchrl_hdt.train.runner import TaskResult
 
-__all__ = ["plot_lfo_curves", "plot_il_curves", "plot_per_task", "generated_adapters", "plot_tsne"]
+__all__ = ["plot_curves", "plot_per_task", "generated_adapters", "plot_tsne"]
 
 
 def _figure(size=(7, 4.5)):
@@ -51,31 +51,19 @@ def _mean_curve(results: Sequence[TaskResult]) -> tuple[list, list]:
     return xs, [float(np.mean(points[x])) for x in xs]
 
 
-def plot_lfo_curves(curves: dict[str, Sequence[TaskResult]], path: str | Path, title: str) -> Path:
-    """Mean (over tasks and seeds) success rate of the collected online episodes per method."""
+def plot_curves(curves: dict[str, Sequence[TaskResult]], path: str | Path, title: str,
+                xlabel: str = "online episodes per task",
+                ylabel: str = "success rate of the collected episodes") -> Path:
+    """One line per method: the mean (over tasks and seeds) of the results' ``curve`` s — meta-LfO's
+    success of the collected episodes against online episodes (the defaults), or meta-IL's greedy
+    success against updates."""
     plt, fig, ax = _figure()
     for label, results in curves.items():
         xs, ys = _mean_curve(results)
         if xs:
             ax.plot(xs, ys, marker="o", ms=3, label=label)
-    ax.set_xlabel("online episodes per task")
-    ax.set_ylabel("success rate of the collected episodes")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    return _save(plt, fig, path)
-
-
-def plot_il_curves(curves: dict[str, Sequence[TaskResult]], path: str | Path, title: str) -> Path:
-    """Mean greedy success against meta-IL updates per method."""
-    plt, fig, ax = _figure()
-    for label, results in curves.items():
-        xs, ys = _mean_curve(results)
-        if xs:
-            ax.plot(xs, ys, marker="o", label=label)
-    ax.set_xlabel("adapter updates on the demonstration")
-    ax.set_ylabel("greedy success rate")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(title)
     ax.grid(alpha=0.3)
@@ -100,7 +88,7 @@ def plot_per_task(tables: dict[str, list[dict]], path: str | Path, title: str, k
 
 
 @torch.no_grad()
-def generated_adapters(hypernet: torch.nn.Module, demos: dict[str, "TensorDictBase"]) -> dict[str, torch.Tensor]:  # noqa: F821
+def generated_adapters(hypernet: torch.nn.Module, demos: dict[str, TensorDictBase]) -> dict[str, torch.Tensor]:
     """Every task's generated adapter weights, flattened: ``{task: [n_weights]}``.
 
     Args:

@@ -9,9 +9,10 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from torch import nn
 
@@ -27,7 +28,7 @@ from torchrl_hdt.train.pretrain import pretrain_dt
 from torchrl_hdt.train.protocol import settings_key, task_splits
 
 __all__ = ["arg", "parse_args", "PipelineArgs", "pipeline_config", "config_tag", "suite_kwargs", "Offline",
-           "offline_keys", "run_offline", "adaptation_tasks"]
+           "offline_keys", "run_offline", "adaptation_tasks", "run_main"]
 
 
 def arg(default: Any, help: str):
@@ -72,6 +73,18 @@ class PipelineArgs:
     seed: int = arg(0, "seed of data collection and offline training")
     set: list = arg([], "settings of the preset to change, KEY=VALUE ... (e.g. lfo_lr=1e-3; "
                         "the fields of torchrl_hdt.train.PipelineConfig)")
+
+
+def run_main(main: Callable[[], None]) -> None:
+    """Runs a command's ``main``: a bad option (``ValueError``) ends in one line on stderr, and
+    Ctrl-C in one line saying that the same command resumes (every stage and finished result is
+    checkpointed), instead of a traceback."""
+    try:
+        main()
+    except ValueError as e:
+        sys.exit(f"error: {e}")
+    except KeyboardInterrupt:
+        sys.exit("interrupted: finished stages and (task, seed) results are kept; the same command resumes")
 
 
 def pipeline_config(args) -> PipelineConfig:

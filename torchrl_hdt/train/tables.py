@@ -100,8 +100,10 @@ def _cell(mean, std=None) -> str:
 
 
 def markdown_table(rows: Sequence[dict]) -> str:
-    """The paper's Table 1 layout, one line per row."""
-    lines = ["| method | meta-LfO rule | Train | Test no-FT | Test meta-IL (1 shot) | Test meta-LfO | "
+    """The paper's Table 1 layout, one line per row (the columns name the rows' split: "Test" or
+    "Validation")."""
+    split = (rows[0]["split"] or "test").capitalize() if rows else "Test"
+    lines = [f"| method | meta-LfO rule | Train | {split} no-FT | {split} meta-IL (1 shot) | {split} meta-LfO | "
              "data efficiency (episodes / paper) | fine-tuned params (% of DT) |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
