@@ -38,6 +38,10 @@ PRESETS: dict[str, HDTSpec] = {
     "hdt-ia3-small": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("ia3")),
     "pdt-small": HDTSpec(BackboneSpec(**_SMALL, prompt_length=50), AdapterSpec("none"), None, "prompt"),
     "dt-small": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("none"), None, "full"),
+    # the paper's adapter-size ablation at hdt-small's backbone
+    "hdt-small-hidden-8": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("adapter", 8)),
+    "hdt-small-hidden-4": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("adapter", 4)),
+    "hdt-small-hidden-2": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("adapter", 2)),
 }
 
 #: the paper's numbers (Tables 6-7): DT, hypernetwork, fine-tuned parameters
@@ -46,7 +50,8 @@ PAPER_SIZES = {
     "hdt-hidden-8": (13.1e6, None, 37e3), "hdt-hidden-4": (13.1e6, None, 20e3),
     "hdt-hidden-2": (13.1e6, None, 12e3), "hdt-ia3": (13e6, 0.2e6, 6e3), "pdt": (13e6, None, 6e3),
     "dt": (13e6, None, 13e6), "hdt-ia3-small": (None, None, None), "pdt-small": (None, None, None),
-    "dt-small": (0.7e6, None, 0.7e6),
+    "dt-small": (0.7e6, None, 0.7e6), "hdt-small-hidden-8": (None, None, None),
+    "hdt-small-hidden-4": (None, None, None), "hdt-small-hidden-2": (None, None, None),
 }
 
 

@@ -39,7 +39,7 @@ from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.train.adapt import demo_without_actions
 from torchrl_hdt.train.config import get_pipeline_preset
 from torchrl_hdt.train.figures import generated_adapters, plot_curves, plot_per_task, plot_tsne
-from torchrl_hdt.train.methods import METHODS, SCALES, get_method
+from torchrl_hdt.train.methods import ABLATIONS, METHODS, SCALES, get_method
 from torchrl_hdt.train.pipeline import run_main, run_offline
 from torchrl_hdt.train.protocol import SPLITS, task_splits
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
@@ -59,7 +59,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--scale", default="small", choices=SCALES, help="pipeline preset and model size (default: small)")
     p.add_argument("--observation", default="", choices=("", *OBSERVATIONS),
                    help="PointMaze: goal-observable (default) or goal-hidden; Meta-World is goal-hidden")
-    p.add_argument("--methods", nargs="+", default=list(METHODS), help=f"subset of {', '.join(METHODS)}")
+    p.add_argument("--methods", nargs="+", default=list(METHODS),
+                   help=f"subset of {', '.join(METHODS)} (default: all), or the ablations {', '.join(ABLATIONS)}")
     p.add_argument("--settings", nargs="+", default=["meta-il", "meta-lfo"], help="meta-il and/or meta-lfo")
     p.add_argument("--rules", nargs="+", default=["reward"], help=f"meta-LfO rules: {', '.join(LFO_RULES)}")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="adaptation seeds (default: 0 1 2)")

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["Method", "METHODS", "SCALES", "get_method"]
+__all__ = ["Method", "METHODS", "ABLATIONS", "SCALES", "get_method"]
 
 #: reproduction scales: the pipeline preset of the same name, and the model size column below
 SCALES = ("tiny", "small", "paper")
@@ -50,9 +50,17 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("pdt", "PDT (prompt-tuning)", {"small": "pdt-small", "paper": "pdt"}),
     Method("dt", "DT (full fine-tuning)", {"small": "dt-small", "paper": "dt"}),
 )}
+#: the paper's ablation rows (Table 4): DT size and adapter hidden size; not run by default
+#: (``--methods hdt-medium hdt-hidden-8 ...``). The medium DT is 128/6/4 at both scales.
+ABLATIONS: dict[str, Method] = {m.name: m for m in (
+    Method("hdt-medium", "HDT, DT medium", {"small": "hdt-medium", "paper": "hdt-medium"}),
+    *(Method(f"hdt-hidden-{h}", f"HDT, adapter hidden {h}",
+             {"small": f"hdt-small-hidden-{h}", "paper": f"hdt-hidden-{h}"}) for h in (8, 4, 2)),
+)}
 
 
 def get_method(name: str) -> Method:
-    if name not in METHODS:
-        raise ValueError(f"unknown method {name!r}; available: {', '.join(METHODS)}")
-    return METHODS[name]
+    known = METHODS | ABLATIONS
+    if name not in known:
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(known)}")
+    return known[name]

@@ -1,0 +1,32 @@
+"""The compared methods: one backbone size per scale, shared pre-training where the specs agree."""
+import pytest
+
+from torchrl_hdt.presets import get_preset
+from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train.methods import ABLATIONS, METHODS, SCALES, get_method
+from torchrl_hdt.train.pipeline import offline_keys
+from torchrl_hdt.envs.suite import get_suite
+
+
+@pytest.mark.parametrize("scale", SCALES)
+def test_one_backbone_size_per_scale(scale):
+    sizes = {(s.embed_dim, s.n_layers, s.n_heads) for s in (get_preset(m.model(scale)).backbone for m in METHODS.values())}
+    assert len(sizes) == 1
+
+
+def test_methods_share_pretraining_unless_the_backbone_differs():
+    cfg, suite = get_pipeline_preset("small"), get_suite("pointmaze")
+    train = suite.tasks_in("train")
+
+    def keys(name):
+        return offline_keys(cfg, get_preset(get_method(name).model("small")), {"suite": "pointmaze"}, train, 0)
+
+    pretrain = {name: keys(name)[0] for name in (*METHODS, *ABLATIONS)}
+    assert pretrain["hdt"] == pretrain["hdt-rand"] == pretrain["hdt-ia3"] == pretrain["dt"] == pretrain["hdt-hidden-4"]
+    assert pretrain["pdt"] != pretrain["hdt"] and pretrain["hdt-medium"] != pretrain["hdt"]
+    assert keys("hdt")[1] != keys("hdt-ia3")[1] != keys("hdt-hidden-4")[1]  # own hypernetworks
+    assert get_method("hdt-rand").init == "random"
+    with pytest.raises(ValueError, match="unknown method"):
+        get_method("bc")
+    with pytest.raises(ValueError, match="unknown scale"):
+        get_method("hdt").model("huge")
