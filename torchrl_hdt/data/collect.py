@@ -271,6 +271,9 @@ def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, 
     """
     if episodes < 1 or demos < 1:
         raise ValueError(f"episodes and demos must be >= 1, got {episodes} and {demos}")
+    if not 0 <= noise < float("inf") or workers < 1 or seed < 0:
+        raise ValueError(f"noise must be a finite std >= 0, workers >= 1 and seed >= 0, got noise={noise}, "
+                         f"workers={workers}, seed={seed}")
     suite_kwargs = dict(suite_kwargs or {})
     if isinstance(suite, str):
         suite = get_suite(suite, **suite_kwargs)

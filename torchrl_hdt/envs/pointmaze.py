@@ -228,6 +228,10 @@ class PointMazeSuite(Suite):
     vectorized = True
 
     def __init__(self, goal_observable: bool = True, max_episode_steps: int = 300):
+        if not isinstance(goal_observable, bool):
+            raise ValueError(f"goal_observable must be True or False, got {goal_observable!r}")
+        if not isinstance(max_episode_steps, int) or max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be an integer >= 1, got {max_episode_steps!r}")
         self.goal_observable = goal_observable
         self.obs_dim = 6 if goal_observable else 4
         self.max_episode_steps = max_episode_steps

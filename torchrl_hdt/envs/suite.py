@@ -150,7 +150,10 @@ def get_suite(name: str, **kwargs: Any) -> Suite:
     _load_builtin()
     if name not in _REGISTRY:
         raise ValueError(f"unknown suite {name!r}; available: {', '.join(available_suites())}")
-    return _REGISTRY[name](**kwargs)
+    try:
+        return _REGISTRY[name](**kwargs)
+    except TypeError as e:  # an unknown or missing keyword argument
+        raise ValueError(f"suite {name!r} does not take {sorted(kwargs)}: {e}") from None
 
 
 def wrap_gym(make_gym_env: Callable[[], gym.Env], max_episode_steps: int, num_envs: int | None = None,

@@ -122,7 +122,12 @@ def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] =
 
 def suite_kwargs(args) -> dict:
     """Suite constructor options from the examples' ``--suite-kwargs`` (JSON) and ``--episode-steps``."""
-    kwargs = json.loads(args.suite_kwargs) if args.suite_kwargs else {}
+    try:
+        kwargs = json.loads(args.suite_kwargs) if args.suite_kwargs else {}
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--suite-kwargs is not valid JSON ({e}): {args.suite_kwargs!r}") from None
+    if args.episode_steps < 0:
+        raise ValueError(f"--episode-steps must be >= 0, got {args.episode_steps}")
     if not isinstance(kwargs, dict):
         raise ValueError(f"--suite-kwargs must be a JSON object, got {args.suite_kwargs!r}")
     if args.episode_steps:
