@@ -137,7 +137,7 @@ def reproduce(args) -> dict:
 
     logger = CSVLogger(exp_name="logs", log_dir=str(root))
     progress = not args.quiet
-    rows, per_task_tables, lfo_curves, il_curves, raw, timing = [], {}, {}, {}, {}, {}
+    rows, per_task_tables, lfo_curves, il_curves, raw, timing, adapt_seconds = [], {}, {}, {}, {}, {}, {}
     tsne = None
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
@@ -160,10 +160,12 @@ def reproduce(args) -> dict:
                       split=args.split, finetuned=counts["finetuned"],
                       finetuned_percent=round(counts["finetuned_percent"], 3))
         rules = args.rules if "meta-lfo" in args.settings else [None]
+        spent = list(shared.values())  # every result once, for the adaptation time
         for rule in rules:
             results = dict(shared)
             if rule is not None:
                 results["meta-lfo"] = run("meta-lfo", tasks, args.seeds, c=cfg.replace(**rule_settings(rule, cfg.lfo_episodes_per_iteration)))
+                spent.append(results["meta-lfo"])
             label = method.label + (f" [{rule}]" if rule and len(rules) > 1 else "")
             rows.append(summarize_row(results, rule=rule, **labels))
             if rule is not None:
@@ -175,6 +177,7 @@ def reproduce(args) -> dict:
             path, tsne = plot_tsne(generated_adapters(off.hypernet, demos), split_of, out / "tsne_adapters.png",
                                    f"generated adapters, {name}")
         timing[method.label] = round(time.perf_counter() - tic, 1)
+        adapt_seconds[method.label] = round(sum(r.wall_s for rs in spent for r in rs), 1)
 
     title = f"{name}, {args.split} tasks, seeds {args.seeds}"
     figures = []
@@ -191,12 +194,14 @@ def reproduce(args) -> dict:
             "splits": {k: [t.name for t in v] for k, v in splits.items()},
             "config": base.to_dict(), "set": args.set, "rules": {r: LFO_RULES[r] for r in args.rules},
             "machine": machine_summary(), "torch_threads": torch.get_num_threads(), "wall_time_s": timing,
+            "adaptation_seconds": adapt_seconds,
             "tsne": tsne}
     result = {"meta": meta, "rows": rows, "per_task": per_task_tables, "results": raw}
     from torchrl_hdt.data.dataset import write_json
 
     write_json(out / "results.json", result)
-    text = (f"# {title}\n\n{machine_summary()}; wall time per method (s): {timing}\n\n"
+    text = (f"# {title}\n\n{machine_summary()}; wall time of this invocation per method (s): {timing}; "
+            f"adaptation time, summed over every (task, seed) result whenever it ran (s): {adapt_seconds}\n\n"
             f"{markdown_table(rows)}\n\nPer task, meta-LfO: success before → after (data efficiency)\n\n"
             f"{markdown_per_task(per_task_tables)}\n")
     (out / "table.md").write_text(text)
