@@ -147,8 +147,8 @@ PIPELINE_PRESETS: dict[str, PipelineConfig] = {
         lr=1e-3, warmup_steps=50, pretrain_iterations=40, hypernet_iterations=15,
         updates_per_iteration=10, il_iterations=50, lfo_iterations=5, lfo_episodes_per_iteration=10,
         lfo_updates_per_iteration=20, lfo_batch_size=64, lfo_lr=1e-3, eval_episodes=10,
-        checkpoint_interval=10, imitate_exploration="successful", lfo_train_on="improving",
-        lfo_greedy_episodes=2),
+        checkpoint_interval=10, imitate_exploration="selected", lfo_train_on="top",
+        lfo_greedy_episodes=2),  # the reward-only rule, chosen on the validation split (README)
     # seconds, for tests
     "tiny": PipelineConfig(
         model="hdt-small", episodes_per_task=2, demos_per_task=1, batch_per_task=2, lr=1e-3,
