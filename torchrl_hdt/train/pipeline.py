@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
 import sys
 from dataclasses import dataclass, field
@@ -27,7 +26,7 @@ from torchrl_hdt.train.offline import set_normalization
 from torchrl_hdt.train.pretrain import pretrain_dt
 from torchrl_hdt.train.protocol import settings_key, task_splits
 
-__all__ = ["arg", "parse_args", "PipelineArgs", "pipeline_config", "config_tag", "suite_kwargs", "Offline",
+__all__ = ["arg", "parse_args", "PipelineArgs", "pipeline_config", "suite_kwargs", "Offline",
            "offline_keys", "run_offline", "adaptation_tasks", "run_main"]
 
 
@@ -93,12 +92,6 @@ def pipeline_config(args) -> PipelineConfig:
     if args.model:
         cfg = cfg.replace(model=args.model)
     return cfg.override(args.set)
-
-
-def config_tag(cfg: PipelineConfig) -> str:
-    """Eight hex digits naming a configuration: adaptation results of different settings (``--set``,
-    ``--budget``) go to different directories of one run, and the same settings resume."""
-    return hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
 
 
 def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] = "") -> list[str]:
