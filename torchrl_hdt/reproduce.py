@@ -119,7 +119,7 @@ def reproduce(args) -> dict:
         suite_kwargs["max_episode_steps"] = args.episode_steps
     base = get_pipeline_preset(args.scale).override(args.set)
     suite = get_suite(args.suite, **suite_kwargs)
-    splits = task_splits(suite, None if base.validation_tasks < 0 else base.validation_tasks)
+    splits = task_splits(suite, base.validation_tasks)
     split_of = {t.name: s for s, ts in splits.items() for t in ts}
     tasks = [t.name for t in splits[args.split]]
     if args.tasks:

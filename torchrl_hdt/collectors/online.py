@@ -192,11 +192,10 @@ class OnlineEpisodeBuffer:
                 raise RuntimeError("no stored episode is flagged by `where`")
             episode = pool[torch.randint(pool.numel(), (batch_size,), generator=generator)]
         end = torch.randint(self.episode_length, (batch_size,), generator=generator)
-        episodes = self.episodes
-        keys = [k for k in ("observation", "action", "return_to_go") if k in episodes.keys()]
-        episodes = episodes.select(*keys)
+        stored = self.episodes
+        episodes = stored.select(*(k for k in ("observation", "action", "return_to_go") if k in stored.keys()))
         if targets is None:
-            explored = self.episodes.get("explored", None)
+            explored = stored.get("explored", None)
             targets = (torch.ones(episodes.shape, dtype=torch.bool) if explored is None
                        else ~explored.reshape(episodes.shape))
         elif targets.shape != episodes.shape:

@@ -99,7 +99,7 @@ def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] =
     checked before any work starts: unknown names, repeats and tasks the offline stages train on
     (adapting to those is not adaptation) are refused; validation tasks are allowed."""
     names = [n for n in (names.split(",") if isinstance(names, str) else names) if n]
-    splits = task_splits(suite, None if cfg.validation_tasks < 0 else cfg.validation_tasks)
+    splits = task_splits(suite, cfg.validation_tasks)
     if not names:
         return [t.name for t in splits["test"]]
     if len(set(names)) != len(names):
@@ -179,7 +179,7 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
             noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
             suite_kwargs=suite_kwargs)
     dataset = ExpertDataset(data_dir)
-    splits = task_splits(suite, None if cfg.validation_tasks < 0 else cfg.validation_tasks)
+    splits = task_splits(suite, cfg.validation_tasks)
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
     spec = get_preset(cfg.model)
     backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)

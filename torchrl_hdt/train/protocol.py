@@ -47,7 +47,8 @@ def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0) ->
 
     Args:
         suite: the task suite.
-        n_validation: how many training tasks to hold out (default: :func:`validation_size`).
+        n_validation: how many training tasks to hold out (``None`` or negative, e.g.
+            ``PipelineConfig.validation_tasks``' -1: :func:`validation_size`).
         seed: the draw's seed (the split is a pure function of the suite's task table and it).
 
     Examples:
@@ -59,7 +60,7 @@ def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0) ->
         True
     """
     train, test = suite.tasks_in("train"), suite.tasks_in("test")
-    n = validation_size(len(train)) if n_validation is None else int(n_validation)
+    n = validation_size(len(train)) if n_validation is None or n_validation < 0 else int(n_validation)
     if not 0 <= n < len(train):
         raise ValueError(f"n_validation must be in [0, {len(train)}) (the suite's training tasks), got {n}")
     held = set(np.random.default_rng([seed, 0x5A11D]).choice(len(train), size=n, replace=False).tolist())
