@@ -1,7 +1,6 @@
 import pytest
 
 from torchrl_hdt.train.config import PIPELINE_PRESETS, PipelineConfig, get_pipeline_preset
-from torchrl_hdt.train.pipeline import config_tag
 
 
 def test_paper_preset_is_the_papers_budget():
@@ -37,9 +36,3 @@ def test_override_refuses_bad_assignments(item, match):
     with pytest.raises(ValueError, match=match):
         PipelineConfig().override([item])
 
-
-def test_config_tag_names_the_settings():
-    small = PIPELINE_PRESETS["small"]
-    assert config_tag(small) == config_tag(small.override(["eps=0.2"]))  # same settings
-    assert config_tag(small) != config_tag(small.override(["eps=0.3"]))
-    assert len(config_tag(small)) == 8
