@@ -1,4 +1,4 @@
-"""Bad input is refused at once with a message naming it (a start on the hardening issue)."""
+"""Bad input and damaged state are refused at once with a message naming them and what to do."""
 from types import SimpleNamespace
 
 import pytest
@@ -6,6 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_hdt.data.collect import collect
+from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, episode_layout, write_json, write_task
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.train import demo_without_actions, get_pipeline_preset
 from torchrl_hdt.train.pipeline import adaptation_tasks, suite_kwargs
@@ -82,3 +83,101 @@ def test_adaptation_tasks(names, match):
         adaptation_tasks(get_suite("pointmaze"), TINY, names)
     assert adaptation_tasks(get_suite("pointmaze"), TINY, "s3_3-g4_4") == ["s3_3-g4_4"]  # a validation task
     assert len(adaptation_tasks(get_suite("pointmaze"), TINY)) == 10
+
+
+# ------------------------------------------------------------------------- damaged stored data
+
+def _dataset(root):
+    """A complete two-task dataset (one training task 'a', one test task 'b') of 3 steps."""
+    n, length = 2, 3
+    write_json(root / "meta.json", {
+        "format_version": 1, "suite": "toy", "suite_kwargs": {}, "episodes": n, "demos": 1, "noise": 0.1,
+        "seed": 0, "obs_dim": 4, "act_dim": 2, "episode_length": length, "task_names": None,
+        "tasks": [{"task_id": 0, "name": "a", "split": "train"}, {"task_id": 1, "name": "b", "split": "test"}]})
+
+    def part(k):
+        done = torch.zeros(k, length, 1, dtype=torch.bool)
+        done[:, -1] = True
+        return episode_layout(TensorDict({
+            "observation": torch.randn(k, length, 4), "action": torch.rand(k, length, 2),
+            "next": {"reward": torch.ones(k, length, 1), "done": done, "success": done.clone()}}, [k, length]))
+
+    write_task(root, "episodes", "a", part(n))
+    write_task(root, "demos", "a", part(1))
+    write_task(root, "demos", "b", part(1))
+    write_json(root / "stats.json", compute_stats(ExpertDataset(root)))
+    return ExpertDataset(root)
+
+
+def _truncate(path, size):
+    path.chmod(0o644)
+    with open(path, "r+b") as f:
+        f.truncate(size)
+
+
+@pytest.mark.parametrize("part, task, file", [("episodes", "a", "observation.memmap"),
+                                              ("demos", "b", "next/reward.memmap"), ("demos", "a", "timestep.memmap")])
+def test_truncated_file_is_refused_not_extended(tmp_path, part, task, file):
+    data = _dataset(tmp_path)
+    path = tmp_path / part / task / file
+    _truncate(path, 5)
+    with pytest.raises(ValueError, match=rf"{part} of task '{task}' .*\({file} has 5 bytes") as err:
+        getattr(data, part)(task)
+    assert f"rm -r {tmp_path / part / task} && python -m torchrl_hdt.data.collect" in str(err.value)
+    assert path.stat().st_size == 5  # the load did not extend it with zeros (as root it used to)
+    with pytest.raises(ValueError, match=f"task '{task}'"):
+        data.verify(hashes=False)
+
+
+def test_zeroed_file_fails_the_hash_check(tmp_path):
+    data = _dataset(tmp_path)
+    path = tmp_path / "episodes" / "a" / "action.memmap"
+    size = path.stat().st_size
+    path.chmod(0o644)
+    path.write_bytes(b"\0" * size)
+    assert data.episodes("a")["action"].abs().sum() == 0  # sizes agree: only the hash can tell
+    with pytest.raises(ValueError, match=r"episodes of task 'a' \(action.memmap has other bytes than recorded"):
+        data.verify(hashes=True)
+    data.verify(hashes=False)
+
+
+def test_missing_file_and_damaged_manifest(tmp_path):
+    data = _dataset(tmp_path)
+    (tmp_path / "demos" / "b" / "action.memmap").unlink()
+    with pytest.raises(ValueError, match="demos of task 'b' .*action.memmap missing"):
+        data.demos("b")
+    (tmp_path / "demos" / "a" / "manifest.json").write_text("{truncated")
+    with pytest.raises(ValueError, match=r"demos/a/manifest.json is damaged \(not valid JSON"):
+        data.demos("a")
+
+
+def test_loaded_data_never_writes_to_disk(tmp_path):
+    data = _dataset(tmp_path)
+    before = (tmp_path / "episodes" / "a" / "observation.memmap").read_bytes()
+    data.episodes("a")["observation"].zero_()
+    assert (tmp_path / "episodes" / "a" / "observation.memmap").read_bytes() == before
+    assert data.episodes("a")["observation"].abs().sum() > 0
+
+
+def test_datasets_without_manifests_still_load(tmp_path, caplog):
+    data = _dataset(tmp_path)
+    expected = data.episodes("a")["observation"].clone()
+    for manifest in tmp_path.glob("*/*/manifest.json"):
+        manifest.unlink()
+    assert torch.equal(data.episodes("a")["observation"], expected)  # shapes from meta.json
+    with caplog.at_level("WARNING", logger="torchrl_hdt"):
+        data.verify(hashes=True)
+    assert len(caplog.records) == 1 and "3 task part(s) were written before manifests" in caplog.text
+    _truncate(tmp_path / "episodes" / "a" / "observation.memmap", 8)
+    with pytest.raises(ValueError, match="observation.memmap has 8 bytes, 96 expected"):
+        data.episodes("a")
+
+
+@pytest.mark.parametrize("name, text, match", [
+    ("meta.json", "{bad", r"meta.json is damaged \(not valid JSON"), ("meta.json", '{"suite": "toy"}', "lacks"),
+    ("meta.json", "[]", "not a JSON object"), ("stats.json", "", "stats.json is damaged")])
+def test_damaged_json(tmp_path, name, text, match):
+    _dataset(tmp_path)
+    (tmp_path / name).write_text(text)
+    with pytest.raises(ValueError, match=match):
+        ExpertDataset(tmp_path).stats

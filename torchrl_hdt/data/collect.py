@@ -60,7 +60,7 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from torchrl_hdt.data.dataset import (FORMAT_VERSION, PARTS, ExpertDataset, compute_stats,
-                                      episode_layout, write_json, write_task)
+                                      episode_layout, read_json, write_json, write_task)
 from torchrl_hdt.envs.suite import Suite, Task, get_suite, seed_episodes
 
 __all__ = ["collect", "episode_seeds", "NoisyPolicy", "main"]
@@ -224,7 +224,7 @@ def _prepare(root: Path, meta: dict, overwrite: bool) -> None:
             elif path.exists():
                 path.unlink()
     if meta_path.is_file():
-        old = json.loads(meta_path.read_text())
+        old = read_json(meta_path, "use --overwrite to discard the dataset, or restore the file")
         if old != meta:
             diff = {k: (old.get(k), meta.get(k)) if k != "tasks" else "differ"
                     for k in sorted(set(old) | set(meta)) if old.get(k) != meta.get(k)}

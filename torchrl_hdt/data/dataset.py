@@ -27,12 +27,19 @@ Layout of a dataset directory ``DIR`` (this is the contract the trainers read):
   episode return, 1.0 if all are zero: training returns-to-go divided by it lie in [-1, 1]) and
   ``tasks`` (the tasks they come from).
 
-Every task part (``episodes/<name>`` or ``demos/<name>``) is written into a hidden temporary sibling
-and renamed into place only once complete (:func:`write_task`), and the JSON files are replaced
-atomically (:func:`write_json`), so a directory that exists is a complete part: an interrupted
-collection never leaves a half-written task that looks complete. The memmap files are made
-read-only; loaded memmaps still write through to disk when the process may write the file (as
-root), so treat what :meth:`ExpertDataset.episodes` returns as read-only, or ``clone()`` it.
+Each key of a task part is one raw C-order array file, ``<key>.memmap`` (``next/reward.memmap``
+for a nested key), and ``manifest.json`` records every file's shape, dtype, size in bytes and
+BLAKE2b hash. A part is written into a hidden temporary sibling and renamed into place only once
+complete, manifest included (:func:`write_task`), and the JSON files are replaced atomically
+(:func:`write_json`), so a directory that exists is a complete part: an interrupted collection
+never leaves a half-written task that looks complete.
+
+Loading checks every file's size against its recorded shape before mapping it, and maps it
+privately (copy-on-write): writing into a loaded tensor never reaches the file, and a truncated
+file is an error naming the task and the command that recollects it, never zeros.
+:meth:`ExpertDataset.verify` also checks the hashes. Parts written before manifests existed
+(tensordict's ``TensorDict.memmap`` layout, same file names) load with their shapes taken from
+``meta.json``: sizes are checked, hashes cannot be.
 
 Examples:
     >>> import tempfile, torch
@@ -64,9 +71,12 @@ Examples:
 """
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import os
 import shlex
+import shutil
 import uuid
 from pathlib import Path
 
@@ -76,7 +86,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl_hdt.envs.suite import Task
 
 __all__ = ["EPISODE_KEYS", "OBS_SCALE_MIN", "PARTS", "ExpertDataset", "episode_layout", "return_to_go",
-           "write_task", "write_json", "compute_stats", "collect_command"]
+           "part_bytes", "write_task", "write_json", "read_json", "compute_stats", "collect_command"]
+
+log = logging.getLogger("torchrl_hdt")
 
 #: the keys of every ``episodes/<task>`` and ``demos/<task>`` TensorDict
 EPISODE_KEYS = ("observation", "action", ("next", "reward"), ("next", "success"), ("next", "done"),
@@ -86,6 +98,49 @@ OBS_SCALE_MIN = 1e-2
 #: the two per-task parts of a dataset
 PARTS = ("episodes", "demos")
 FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+#: the keys of ``meta.json`` a dataset needs
+META_KEYS = ("suite", "episodes", "demos", "noise", "seed", "obs_dim", "act_dim", "episode_length", "tasks")
+
+
+def _file(key: str | tuple) -> str:
+    """The file of a key inside a task part: ``"observation.memmap"``, ``"next/reward.memmap"``."""
+    return "/".join(key if isinstance(key, tuple) else (key,)) + ".memmap"
+
+
+def _layout(n: int, length: int, obs_dim: int, act_dim: int) -> dict[str, tuple[list, torch.dtype]]:
+    """``{file: (shape, dtype)}`` of a part of ``n`` episodes of ``length`` steps."""
+    step = {"observation": ([obs_dim], torch.float32), "action": ([act_dim], torch.float32),
+            ("next", "reward"): ([1], torch.float32), ("next", "success"): ([1], torch.bool),
+            ("next", "done"): ([1], torch.bool), "return_to_go": ([1], torch.float32),
+            "timestep": ([], torch.int64)}
+    return {_file(k): ([n, length, *step[k][0]], step[k][1]) for k in EPISODE_KEYS}
+
+
+def part_bytes(n: int, length: int, obs_dim: int, act_dim: int) -> int:
+    """Bytes on disk of a task part of ``n`` episodes of ``length`` steps (what a collection needs).
+
+    Examples:
+        >>> part_bytes(1, 1, obs_dim=3, act_dim=2)  # 5 float32, 1 float32 reward and return, 2 bool, 1 int64
+        38
+    """
+    return sum(_nbytes(shape, dtype) for shape, dtype in _layout(n, length, obs_dim, act_dim).values())
+
+
+def _nbytes(shape: list, dtype: torch.dtype) -> int:
+    return torch.Size(shape).numel() * dtype.itemsize
+
+
+def _digest(data) -> str:
+    return hashlib.blake2b(data).hexdigest()
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.blake2b()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 24):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def return_to_go(reward: torch.Tensor) -> torch.Tensor:
@@ -144,10 +199,11 @@ def episode_layout(rollouts: TensorDictBase) -> TensorDict:
 
 
 def write_task(root: str | Path, part: str, task_name: str, td: TensorDictBase) -> None:
-    """Writes one task part (``"episodes"`` or ``"demos"``) atomically.
+    """Writes one task part (``"episodes"`` or ``"demos"``) atomically, with its manifest.
 
-    The memmap is written into a hidden temporary sibling directory and renamed to
-    ``root/part/task_name`` only when complete.
+    Every key goes to a raw array file in a hidden temporary sibling directory (plain writes, so a
+    full disk is an ``OSError(ENOSPC)``, never a ``SIGBUS``), which is renamed to
+    ``root/part/task_name`` only when complete and removed on any failure.
 
     Raises:
         FileExistsError: if the part exists already (parts are written once).
@@ -163,10 +219,22 @@ def write_task(root: str | Path, part: str, task_name: str, td: TensorDictBase) 
         raise FileExistsError(f"{final} exists already")
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.parent / f".{task_name}.tmp-{uuid.uuid4().hex}"
-    td.select(*EPISODE_KEYS).memmap(prefix=tmp)
-    for f in tmp.rglob("*.memmap"):
-        f.chmod(0o444)
-    os.replace(tmp, final)
+    try:
+        manifest = {}
+        for key in EPISODE_KEYS:
+            array = td.get(key).contiguous().numpy()
+            path = tmp / _file(key)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(path, "wb") as f:
+                f.write(array.data)
+            path.chmod(0o444)
+            manifest[_file(key)] = {"shape": list(array.shape), "dtype": str(array.dtype),
+                                    "bytes": array.nbytes, "blake2b": _digest(array.data)}
+        (tmp / MANIFEST).write_text(json.dumps({"format_version": FORMAT_VERSION, "files": manifest}, indent=1))
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def write_json(path: str | Path, obj: dict) -> None:
@@ -174,8 +242,27 @@ def write_json(path: str | Path, obj: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex}")
-    tmp.write_text(json.dumps(obj, indent=1) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(obj, indent=1) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def read_json(path: str | Path, remedy: str) -> dict:
+    """Reads a JSON object written by :func:`write_json`.
+
+    Raises:
+        ValueError: if the file is not a JSON object (damaged), naming it and ``remedy``, what to do.
+    """
+    try:
+        obj = json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path} is damaged (not valid JSON: {e}); {remedy}") from None
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path} is damaged (not a JSON object); {remedy}")
+    return obj
 
 
 def collect_command(meta: dict, out: str | Path) -> str:
@@ -221,7 +308,11 @@ class ExpertDataset:
             raise FileNotFoundError(
                 f"no expert dataset at {str(root)!r} (no meta.json); collect one with: python -m "
                 f"torchrl_hdt.data.collect --suite SUITE --episodes N --demos 1 --noise 0.1 --out {root}")
-        self.meta: dict = json.loads(meta_path.read_text())
+        self.meta: dict = read_json(meta_path, "collect the dataset anew with --overwrite, or restore the file")
+        lacking = [k for k in META_KEYS if k not in self.meta]
+        if lacking:
+            raise ValueError(f"{meta_path} is damaged (lacks {lacking}); collect the dataset anew with "
+                             "--overwrite, or restore the file")
         self._tasks = {t["name"]: Task(t["task_id"], t["name"], t["split"]) for t in self.meta["tasks"]}
         self._stats: dict | None = None
 
@@ -266,6 +357,72 @@ class ExpertDataset:
         parts = PARTS if task.split == "train" else ("demos",)
         return all(self._path(p, task).is_dir() for p in parts)
 
+    def _files(self, part: str, task: Task) -> tuple[dict, bool]:
+        """``({file: (shape, dtype, manifest entry or None)}, has a manifest)`` of a written part."""
+        path = self._path(part, task)
+        manifest_path = path / MANIFEST
+        if not manifest_path.is_file():  # written before manifests: the shapes meta.json implies
+            m = self.meta
+            layout = _layout(m[part], m["episode_length"], m["obs_dim"], m["act_dim"])
+            return {f: (shape, dtype, None) for f, (shape, dtype) in layout.items()}, False
+        manifest = read_json(manifest_path, self.repair_command(part, task))
+        files = {}
+        for f, entry in manifest.get("files", {}).items():
+            dtype = getattr(torch, entry.get("dtype", ""), None)
+            if not isinstance(dtype, torch.dtype):
+                raise ValueError(f"{manifest_path} is damaged (dtype {entry.get('dtype')!r} of {f}); "
+                                 f"recollect the task with: {self.repair_command(part, task)}")
+            files[f] = (entry["shape"], dtype, entry)
+        if set(files) != {_file(k) for k in EPISODE_KEYS}:
+            raise ValueError(f"{manifest_path} is damaged (files {sorted(files)}); recollect the task "
+                             f"with: {self.repair_command(part, task)}")
+        return files, True
+
+    def _damage(self, part: str, task: Task, hashes: bool) -> list[str]:
+        """What is wrong with a written part's files: missing, of the wrong size, or (``hashes``)
+        with other bytes than recorded."""
+        path, problems = self._path(part, task), []
+        files, _ = self._files(part, task)
+        for f, (shape, dtype, entry) in files.items():
+            expected = _nbytes(shape, dtype)
+            size = (path / f).stat().st_size if (path / f).is_file() else None
+            if size is None:
+                problems.append(f"{f} missing")
+            elif size != expected:
+                dtype_name = str(dtype).removeprefix("torch.")
+                problems.append(f"{f} has {size} bytes, {expected} expected for {dtype_name} {list(shape)}")
+            elif hashes and entry is not None and _file_digest(path / f) != entry["blake2b"]:
+                problems.append(f"{f} has other bytes than recorded (hash mismatch)")
+        return problems
+
+    def repair_command(self, part: str, task: int | str | Task) -> str:
+        """The shell command that recollects one task part: delete it, then resume the collection
+        (which writes exactly the missing parts, the same data as before)."""
+        return f"rm -r {shlex.quote(str(self._path(part, task)))} && {self.command}"
+
+    def verify(self, hashes: bool = True, tasks: list | None = None) -> None:
+        """Checks the written parts of ``tasks`` (default: all): every file's size, and its hash
+        against ``manifest.json`` if ``hashes`` (reading every byte: seconds per GB).
+
+        Raises:
+            ValueError: naming every damaged task part and the command that recollects it.
+        """
+        damaged, unhashed = [], 0
+        for task in [self.task(t) for t in tasks] if tasks is not None else self.tasks():
+            for part in PARTS if task.split == "train" else ("demos",):
+                if not self._path(part, task).is_dir():
+                    continue
+                unhashed += not self._files(part, task)[1]
+                problems = self._damage(part, task, hashes)
+                if problems:
+                    damaged.append(f"{part} of task {task.name!r} ({'; '.join(problems)}): recollect it with: "
+                                   f"{self.repair_command(part, task)}")
+        if hashes and unhashed:
+            log.warning("%s: %d task part(s) were written before manifests existed: their sizes are "
+                        "checked, their contents cannot be (collect anew to get hashes)", self.root, unhashed)
+        if damaged:
+            raise ValueError(f"damaged data in {self.root}: " + " | ".join(damaged))
+
     def _load(self, part: str, task: int | str | Task) -> TensorDictBase:
         task = self.task(task)
         if part == "episodes" and task.split != "train":
@@ -274,7 +431,18 @@ class ExpertDataset:
         if not path.is_dir():
             raise FileNotFoundError(f"{part} of task {task.name!r} not collected (yet) in {self.root}; "
                                     f"finish the collection with: {self.command}")
-        return TensorDict.load_memmap(path)
+        problems = self._damage(part, task, hashes=False)
+        if problems:
+            raise ValueError(f"{part} of task {task.name!r} in {self.root} are damaged ({'; '.join(problems)}); "
+                             f"recollect that task with: {self.repair_command(part, task)}")
+        files, _ = self._files(part, task)
+        td = TensorDict(batch_size=files[_file("timestep")][0])
+        for key in EPISODE_KEYS:
+            shape, dtype, _ = files[_file(key)]
+            # a private (copy-on-write) mapping: writes into the tensor never reach the file
+            data = torch.from_file(str(path / _file(key)), shared=False, size=torch.Size(shape).numel(), dtype=dtype)
+            td.set(key, data.view(shape))
+        return td
 
     def episodes(self, task: int | str | Task) -> TensorDictBase:
         """The noisy expert episodes ``[E, T]`` of a training task (memory-mapped; treat as read-only)."""
@@ -292,7 +460,7 @@ class ExpertDataset:
             if not path.is_file():
                 raise FileNotFoundError(f"{path} missing: the collection is unfinished; finish it "
                                         f"with: {self.command}")
-            stats = json.loads(path.read_text())
+            stats = read_json(path, f"delete it and run the collection again to recompute it: {self.command}")
             for k in ("obs_loc", "obs_scale"):
                 stats[k] = torch.tensor(stats[k], dtype=torch.float32)
             self._stats = stats

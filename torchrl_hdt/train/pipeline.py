@@ -16,7 +16,7 @@ from typing import Any, Callable
 from torch import nn
 
 from torchrl_hdt.data.collect import collect
-from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, write_json
+from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, read_json, write_json
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.presets import build_model, get_preset
@@ -162,10 +162,11 @@ def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_t
 def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
                 workers: int = 2, seed: int = 0, logger=None, train_hypernet: bool = True,
                 progress: bool = True, suite_kwargs: dict | None = None) -> Offline:
-    """Collects (or resumes) the expert data, builds ``cfg.model``, pre-trains the DT and trains the
-    hypernetwork on the training tasks less the validation split (``cfg.validation_tasks``, see
-    :func:`~torchrl_hdt.train.protocol.task_splits`); every step resumes from its checkpoint and is
-    a no-op once done.
+    """Collects (or resumes) the expert data and verifies it (sizes and hashes: a damaged task is an
+    error naming it and the command that recollects it), builds ``cfg.model``, pre-trains the DT
+    and trains the hypernetwork on the training tasks less the validation split
+    (``cfg.validation_tasks``, see :func:`~torchrl_hdt.train.protocol.task_splits`); every step
+    resumes from its checkpoint and is a no-op once done.
 
     Checkpoints go to ``<run_dir>/checkpoints/pretrain-<key>/`` and ``hypernet-<key>/``, keyed by
     :func:`offline_keys`: models with the same backbone and settings (HDT, HDT-Rand, HDT-IA3 and
@@ -179,6 +180,7 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
             noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
             suite_kwargs=suite_kwargs)
     dataset = ExpertDataset(data_dir)
+    dataset.verify(hashes=True)  # every byte trained on or adapted from is the one collected
     splits = task_splits(suite, cfg.validation_tasks)
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
     spec = get_preset(cfg.model)
@@ -189,7 +191,8 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     stats_path = ckpt / f"pretrain-{pretrain_key}" / "stats.json"
     if not stats_path.is_file():  # normalisation from the training tasks only (not the validation ones)
         write_json(stats_path, compute_stats(dataset, train))
-    set_normalization(dataset, backbone, hypernet, stats=json.loads(stats_path.read_text()))
+    set_normalization(dataset, backbone, hypernet,
+                      stats=read_json(stats_path, "delete it: it is recomputed from the dataset"))
     pretrain_dt(spec, backbone, dataset, cfg, ckpt / f"pretrain-{pretrain_key}", seed=seed, logger=logger,
                 progress=progress, tasks=train)
     key = pretrain_key
