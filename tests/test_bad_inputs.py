@@ -10,6 +10,7 @@ from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, episode_layou
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.train import demo_without_actions, get_pipeline_preset
 from torchrl_hdt.train.pipeline import adaptation_tasks, suite_kwargs
+from torchrl_hdt.train.runner import run_adaptation
 
 TINY = get_pipeline_preset("tiny")
 
@@ -181,3 +182,15 @@ def test_damaged_json(tmp_path, name, text, match):
     (tmp_path / name).write_text(text)
     with pytest.raises(ValueError, match=match):
         ExpertDataset(tmp_path).stats
+
+
+@pytest.mark.parametrize("text, match", [("", "not valid JSON"), ('{"task": "s3_2-g1_1"}', "fields")])
+def test_damaged_result_file(tmp_path, text, match):
+    demo = TensorDict(observation=torch.randn(5, 4), return_to_go=torch.ones(5, 1), batch_size=[5])
+    offline = SimpleNamespace(suite=get_suite("pointmaze"), dataset=SimpleNamespace(demos=lambda name: [demo]))
+    path = tmp_path / "s3_2-g1_1" / "seed0" / "result.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(text)
+    with pytest.raises(ValueError, match=rf"result.json is damaged .*{match}.*redo that \(task, seed\) of meta-lfo "
+                                         rf"only: rm {path}"):
+        run_adaptation(offline, TINY, "meta-lfo", ["s3_2-g1_1"], [0], tmp_path)

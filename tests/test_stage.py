@@ -84,3 +84,55 @@ def test_atomic_save_leaves_no_partial_file(tmp_path, monkeypatch):
 def test_bad_arguments(tmp_path):
     with pytest.raises(ValueError):
         Stage("x", tmp_path, iterations=3, interval=0)
+
+
+@pytest.mark.parametrize("damage", [b"", b"PK\x03\x04 garbage", "truncate"])
+def test_damaged_checkpoint_falls_back_to_the_previous_one(tmp_path, damage, caplog):
+    ref, _, _ = run(tmp_path / "ref")
+    with pytest.raises(Boom):
+        run(tmp_path / "b", fail_at=5)  # checkpoints at 2 and 4: fit.pt holds 4, fit.prev.pt 2
+    path = tmp_path / "b" / "fit.pt"
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2] if damage == "truncate" else damage)
+    with caplog.at_level("WARNING", logger="torchrl_hdt"):
+        net, out, calls = run(tmp_path / "b")
+    assert calls[0] == 2 and "fit.pt" in caplog.text and "previous checkpoint" in caplog.text
+    for p, q in zip(ref.parameters(), net.parameters()):
+        assert torch.equal(p, q)  # resumed from iteration 2: the same final state
+
+
+def test_both_checkpoints_damaged_is_one_clear_error(tmp_path):
+    with pytest.raises(Boom):
+        run(tmp_path, fail_at=5)
+    for name in ("fit.pt", "fit.prev.pt"):
+        (tmp_path / name).write_bytes(b"garbage")
+    with pytest.raises(ValueError, match=r"checkpoint .*fit.pt of stage 'fit' is damaged .*restart this stage "
+                                         r"only by deleting it: rm -f .*fit.pt .*fit.prev.pt"):
+        run(tmp_path)
+    with pytest.raises(ValueError, match="of stage 'fit' is damaged"):
+        Stage("fit", tmp_path, 7).done
+
+
+def test_a_checkpoint_that_is_not_a_stage_checkpoint(tmp_path):
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "fit.pt")
+    with pytest.raises(ValueError, match="not a stage checkpoint"):
+        run(tmp_path)
+    torch.save({"x": Boom()}, tmp_path / "fit.pt")  # pickled code: refused by weights_only
+    with pytest.raises(ValueError, match="fit.pt: UnpicklingError"):
+        run(tmp_path)
+
+
+def test_stale_temporaries_are_removed(tmp_path, monkeypatch):
+    def full(obj, f):
+        with open(f, "wb") as fh:
+            fh.write(b"half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(torch, "save", full)
+    with pytest.raises(OSError, match="No space"):
+        run(tmp_path)
+    assert list(tmp_path.iterdir()) == []  # the failed save removed its temporary
+    monkeypatch.undo()
+    (tmp_path / ".fit.pt.tmp123").write_bytes(b"left by a killed process")
+    run(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.prev.pt", "fit.pt"]

@@ -24,7 +24,6 @@ Examples:
 """
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -34,7 +33,7 @@ from typing import Sequence
 import torch
 
 from torchrl_hdt.collectors.online import make_rollout_env
-from torchrl_hdt.data.dataset import write_json
+from torchrl_hdt.data.dataset import read_json, write_json
 from torchrl_hdt.envs.suite import Task
 from torchrl_hdt.train.adapt import demo_without_actions, meta_il, meta_lfo, prepare_adaptation
 from torchrl_hdt.train.config import PipelineConfig
@@ -92,6 +91,15 @@ def _check(setting: str, init: str, seeds: Sequence[int]) -> None:
         raise ValueError(f"seeds must be distinct non-negative integers, got {list(seeds)}")
 
 
+def _read_result(path: Path, setting: str) -> TaskResult:
+    remedy = f"delete it to redo that (task, seed) of {setting} only: rm {path}"
+    result = read_json(path, remedy)
+    try:
+        return TaskResult(**result)
+    except TypeError:
+        raise ValueError(f"{path} is damaged (fields {sorted(result)}); {remedy}") from None
+
+
 def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: Sequence[str | Task],
                    seeds: Sequence[int], out_dir: str | Path, init: str = "hypernet", logger=None,
                    progress: bool = True, il_curve: Sequence[int] = ()) -> list[TaskResult]:
@@ -126,7 +134,7 @@ def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: S
         for seed in seeds:
             path = out_dir / task.name / f"seed{seed}" / "result.json"
             if path.is_file():
-                results.append(TaskResult(**json.loads(path.read_text())))
+                results.append(_read_result(path, setting))
                 continue
             tic = time.perf_counter()
             torch.manual_seed(episode_seeds(seed, task.task_id, "eval-before", 0, 1)[0])  # HDT-Rand's init
@@ -148,9 +156,9 @@ def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: S
                     after = before
                 elif setting == "meta-il":
                     name = f"meta_il-{task.name}-seed{seed}"
-                    stale = path.parent / f"{name}.pt"
-                    if il_curve and stale.exists():  # its curve points were not kept: redo it (short)
-                        stale.unlink()
+                    if il_curve:  # a stage left by an interrupted run kept no curve points: redo it (short)
+                        for stale in (f"{name}.pt", f"{name}.prev.pt"):
+                            (path.parent / stale).unlink(missing_ok=True)
                     for i, k in enumerate(il_curve):  # the stage extends: k updates, then more
                         meta_il(adaptation, demo, cfg.replace(il_iterations=k), path.parent, seed, logger,
                                 progress, name)

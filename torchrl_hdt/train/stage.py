@@ -5,9 +5,13 @@ function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed numbe
 
 * every ``interval`` iterations (and at the end) the whole state — modules, optimisers, random
   generators, the global torch / Python RNGs, anything with ``state_dict`` — is written to
-  ``<directory>/<name>.pt`` atomically (temporary file, then ``os.replace``): a stage killed at
-  any point resumes from its last checkpoint, losing at most the current interval, and ends in the
-  same state as an uninterrupted run with the same seed;
+  ``<directory>/<name>.pt`` atomically (temporary file, then ``os.replace``), the one before kept
+  as ``<name>.prev.pt``: a stage killed at any point resumes from its last checkpoint, losing at
+  most the current interval, and ends in the same state as an uninterrupted run with the same seed;
+* checkpoints hold tensors, numbers, strings and containers only, and load with
+  ``weights_only=True``; a damaged one (truncated, empty, garbage) falls back to the previous one
+  with a warning, or, if both are, is an error naming the file, the stage and how to restart that
+  stage only; stale temporaries of an interrupted save are removed when the stage starts;
 * a finished stage's checkpoint is marked done: running it again loads the final state and returns
   at once (a no-op);
 * a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``.
@@ -28,13 +32,28 @@ __all__ = ["Stage", "GeneratorState", "atomic_save"]
 
 log = logging.getLogger("torchrl_hdt")
 
+#: what every stage checkpoint holds
+CHECKPOINT_KEYS = {"iteration", "done", "state", "torch_rng", "python_rng", "history"}
 
-def atomic_save(obj: Any, path: str | Path) -> None:
-    """``torch.save`` to a temporary sibling, then ``os.replace``: readers never see half a file."""
+
+def atomic_save(obj: Any, path: str | Path, previous: str | Path | None = None) -> None:
+    """``torch.save`` to a hidden temporary sibling, then ``os.replace``: readers never see half a
+    file, and a failed save (a full disk) removes its temporary.
+
+    Args:
+        previous: where the file at ``path`` is moved just before the new one replaces it (so the
+            last two versions are kept).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(obj, tmp)
+    try:
+        torch.save(obj, tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    if previous is not None and path.exists():
+        os.replace(path, previous)
     os.replace(tmp, path)
 
 
@@ -86,13 +105,13 @@ class Stage:
         self.iterations, self.interval = iterations, interval
         self.logger, self.progress = logger, progress
         self.path = self.directory / f"{name}.pt"
+        self.previous = self.directory / f"{name}.prev.pt"
 
     @property
     def done(self) -> bool:
         """Whether the stage has a finished checkpoint."""
-        if not self.path.exists():
-            return False
-        return bool(torch.load(self.path, weights_only=False)["done"])
+        ckpt = self._read()
+        return ckpt is not None and bool(ckpt["done"])
 
     def _save(self, state: Mapping[str, Any], iteration: int, history: list) -> None:
         atomic_save({
@@ -102,13 +121,38 @@ class Stage:
             "torch_rng": torch.get_rng_state(),
             "python_rng": random.getstate(),
             "history": history,
-        }, self.path)
+        }, self.path, previous=self.previous)
 
-    def _load(self, state: Mapping[str, Any]) -> tuple[int, list]:
-        ckpt = torch.load(self.path, weights_only=False)
+    def _damaged(self, reason: str) -> ValueError:
+        return ValueError(f"checkpoint {self.path} of stage {self.name!r} is damaged ({reason}); restart "
+                          f"this stage only by deleting it: rm -f {self.path} {self.previous}")
+
+    def _read(self) -> dict | None:
+        """The newest readable checkpoint (``<name>.pt``, else ``<name>.prev.pt``), ``None`` if
+        there is none."""
+        errors = []
+        for path in (self.path, self.previous):
+            if not path.exists():
+                continue
+            try:
+                ckpt = torch.load(path, weights_only=True)
+                if not isinstance(ckpt, dict) or not CHECKPOINT_KEYS <= ckpt.keys():
+                    raise ValueError("not a stage checkpoint")
+            except Exception as e:  # whatever a damaged file raises: EOFError, UnpicklingError, ...
+                errors.append(f"{path.name}: {type(e).__name__}: {(str(e) or 'no message').splitlines()[0]}")
+                continue
+            if errors:
+                log.warning("%s: %s; resuming from the previous checkpoint %s (iteration %d)",
+                            self.name, errors[0], path, ckpt["iteration"])
+            return ckpt
+        if errors:
+            raise self._damaged("; ".join(errors))
+        return None
+
+    def _load(self, ckpt: dict, state: Mapping[str, Any]) -> tuple[int, list]:
         missing = set(state) - set(ckpt["state"])
         if missing:
-            raise RuntimeError(f"checkpoint {self.path} lacks {sorted(missing)}; delete it to restart")
+            raise self._damaged(f"it lacks {sorted(missing)}")
         for k, v in state.items():
             v.load_state_dict(ckpt["state"][k])
         torch.set_rng_state(ckpt["torch_rng"])
@@ -128,9 +172,12 @@ class Stage:
             ``{"iteration", "resumed_from", "history"}``: ``history`` is the list of every
             iteration's metrics (restored from the checkpoint on resume).
         """
+        for stale in self.directory.glob(f".{self.path.name}.tmp*"):  # of an interrupted save
+            stale.unlink()
         start, history = 0, []
-        if self.path.exists():
-            start, history = self._load(state)
+        ckpt = self._read()
+        if ckpt is not None:
+            start, history = self._load(ckpt, state)
             if start > self.iterations:  # resuming would silently hand back a longer-trained state
                 raise ValueError(f"{self.path} holds {start} iterations of {self.name}, more than the "
                                  f"{self.iterations} asked for; use another directory or delete it")
