@@ -1,4 +1,7 @@
 """Bad input and damaged state are refused at once with a message naming them and what to do."""
+import os
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import pytest
@@ -8,6 +11,7 @@ from tensordict import TensorDict
 from torchrl_hdt.data.collect import collect
 from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, episode_layout, write_json, write_task
 from torchrl_hdt.envs.suite import get_suite
+from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.train import demo_without_actions, get_pipeline_preset
 from torchrl_hdt.train.pipeline import adaptation_tasks, suite_kwargs
 from torchrl_hdt.train.runner import run_adaptation
@@ -194,3 +198,35 @@ def test_damaged_result_file(tmp_path, text, match):
     with pytest.raises(ValueError, match=rf"result.json is damaged .*{match}.*redo that \(task, seed\) of meta-lfo "
                                          rf"only: rm {path}"):
         run_adaptation(offline, TINY, "meta-lfo", ["s3_2-g1_1"], [0], tmp_path)
+
+
+# --------------------------------------------------------------------- one process per directory
+
+HOLD = "import sys, time; from torchrl_hdt.lock import lock_directory\nwith lock_directory(sys.argv[1]):\n" \
+       "    print('locked', flush=True); time.sleep(600)"
+
+
+@pytest.fixture
+def held(tmp_path):
+    """A directory whose lock another process holds (and that process)."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path / "d")], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == "locked\n"
+    yield tmp_path / "d", proc
+    proc.kill()
+    proc.wait()
+
+
+def test_second_process_on_a_directory_refuses_at_once(held):
+    directory, proc = held
+    with pytest.raises(BlockingIOError, match=f"run directory {directory} in use by PID {proc.pid}"):
+        with lock_directory(directory, "run directory"):
+            pass
+    with pytest.raises(BlockingIOError, match=f"dataset directory {directory} in use by PID {proc.pid}"):
+        collect("pointmaze", directory, episodes=1, progress=False)
+    assert sorted(p.name for p in directory.iterdir()) == [".lock"]  # nothing started
+    proc.kill()
+    proc.wait()
+    with lock_directory(directory, "run directory"):  # the dead holder's lock is taken over
+        assert (directory / ".lock").read_text() == f"{os.getpid()}\n"
+        with lock_directory(directory):  # nested use in one process
+            pass

@@ -1,6 +1,13 @@
 """Expert collection: determinism, resumption after a crash, settings checks, report, CLI."""
+import errno
 import json
 import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -13,7 +20,7 @@ from torchrl_hdt.data.dataset import EPISODE_KEYS, ExpertDataset
 from torchrl_hdt.envs.suite import Suite, Task, get_suite
 
 T = 12
-CRASH = "TOY_SUITE_CRASH"  # "task:reset_number:raise|exit": crash a toy env at that reset
+CRASH = "TOY_SUITE_CRASH"  # "task:reset_number:raise|exit|sleep": crash (or hang) a toy env at that reset
 
 
 class ToyEnv(EnvBase):
@@ -44,6 +51,8 @@ class ToyEnv(EnvBase):
         if self.crash and self.resets == self.crash[0]:
             if self.crash[1] == "exit":
                 os._exit(3)
+            if self.crash[1] == "sleep":
+                time.sleep(600)
             raise RuntimeError("simulated crash")
         self.pos = torch.rand(2, generator=self.rng) * 2 - 1
         return self._obs(False)
@@ -255,3 +264,84 @@ def test_base_seed_reaches_the_env(tmp_path):
     first = [ExpertDataset(tmp_path / s).demos("goal0")["observation"][:, 0] for s in ("s1", "s2")]
     assert not torch.equal(*first)
     assert not torch.equal(first[0][0], first[0][1])  # and each demo has its own seed
+
+
+def test_full_disk_stops_cleanly_and_resumes(tmp_path, monkeypatch):
+    real = shutil.disk_usage
+    checks = []
+
+    def disk_usage(path):  # room for two task parts, then none
+        checks.append(path)
+        return real(path)._replace(free=real(path).free if len(checks) <= 2 else 1000)
+
+    monkeypatch.setattr(shutil, "disk_usage", disk_usage)
+    with pytest.raises(OSError, match=r"disk full .*the 5 still missing need 0.0 MB") as err:
+        run(tmp_path / "full")
+    assert err.value.errno == errno.ENOSPC
+    assert sorted(p.name for p in (tmp_path / "full").glob("*/*")) == ["goal0", "goal0"]  # kept
+    assert not list((tmp_path / "full").glob("*/.*"))  # no partial part left
+    monkeypatch.undo()
+    run(tmp_path / "full")
+    run(tmp_path / "ref")
+    assert_same_dataset(tmp_path / "full", tmp_path / "ref")
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 96 KiB tmpfs (root only; skipped where mounting is not allowed)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=96k", "tmpfs", str(mount)],
+                      capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    yield mount
+    subprocess.run(["umount", str(mount)], check=True)
+
+
+def test_real_full_disk(small_disk):
+    with pytest.raises(OSError, match="disk full while collecting") as err:  # each file takes a 4 KiB page
+        run(small_disk / "data")
+    assert err.value.errno == errno.ENOSPC
+    assert not list((small_disk / "data").glob("*/.*"))  # the partial part is removed: the space is free
+    written = ExpertDataset(small_disk / "data")
+    assert written.tasks("train")[0].name == "goal0" and written.is_complete("goal0")
+    written.verify(hashes=True)
+
+
+def _children(pid):
+    """The PIDs whose parent is ``pid`` (from /proc)."""
+    children = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            children.append(int(stat.parent.name))
+    return children
+
+
+def _alive(pid):
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers die with their parent on Linux")
+def test_workers_die_with_their_parent(tmp_path):
+    script = ("import sys; sys.path.insert(0, sys.argv[1]); from test_collect import run; "
+              "run(__import__('pathlib').Path(sys.argv[2]), workers=2)")
+    env = dict(os.environ, **{CRASH: "goal0:1:sleep"})  # one worker hangs: the collection never ends
+    parent = subprocess.Popen([sys.executable, "-c", script, str(Path(__file__).parent), str(tmp_path / "d")],
+                              env=env)
+    deadline = time.monotonic() + 120
+    while len(workers := _children(parent.pid)) < 2:
+        assert parent.poll() is None and time.monotonic() < deadline, "no workers started"
+        time.sleep(0.1)
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 5
+    while any(map(_alive, workers)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(map(_alive, workers)), f"orphans survive: {[w for w in workers if _alive(w)]}"

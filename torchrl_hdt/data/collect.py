@@ -23,7 +23,10 @@ task (train and test), ``--demos`` noise-free demonstrations. The layout is desc
   ``if __name__ == "__main__":`` (where workers are spawned, they re-import the main module).
 * Resumable: re-running the same command skips the complete task parts and collects the rest;
   re-running with other settings on an existing directory is an error unless ``--overwrite``.
-  Run one collection per directory at a time.
+  One collection per directory at a time: a second one refuses at once (:func:`lock_directory`).
+* A full disk stops the collection cleanly (free space is checked before each task part, whose
+  size is known): the completed parts are kept, the partial one is removed, and the message says
+  how much space the rest needs. Workers die with their parent (Linux), kill -9 included.
 * ``--report`` writes ``report.md`` / ``report.json`` beside the data: per-task success rate (the
   suite's paper criterion, :meth:`Suite.episode_success`) and mean return of the demos and of the
   noisy episodes.
@@ -45,10 +48,14 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import ctypes
+import errno
 import json
 import multiprocessing as mp
+import os
 import queue
 import shutil
+import signal
 import sys
 import time
 from pathlib import Path
@@ -60,8 +67,9 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from torchrl_hdt.data.dataset import (FORMAT_VERSION, PARTS, ExpertDataset, compute_stats,
-                                      episode_layout, read_json, write_json, write_task)
+                                      episode_layout, part_bytes, read_json, write_json, write_task)
 from torchrl_hdt.envs.suite import Suite, Task, get_suite, seed_episodes
+from torchrl_hdt.lock import LOCK_FILE, lock_directory
 
 __all__ = ["collect", "episode_seeds", "NoisyPolicy", "main"]
 
@@ -124,8 +132,20 @@ class NoisyPolicy:
 _progress: Any = None  # the worker's progress queue (set by _init_worker), or a callable in-process
 
 
-def _init_worker(progress_queue) -> None:
+#: ``prctl`` option: the signal a process gets when its parent dies (Linux)
+PR_SET_PDEATHSIG = 1
+
+
+def _init_worker(progress_queue, parent: int) -> None:
+    """A worker runs one torch thread, dies with its parent (Linux: the kernel sends it SIGKILL
+    then, kill -9 of the parent included, so no orphan keeps collecting) and leaves Ctrl-C to the
+    parent (which stops the pool)."""
     global _progress
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() != parent:  # the parent died before the line above
+            os._exit(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
     _progress = progress_queue.put
 
@@ -160,10 +180,19 @@ def _collect_task(job: dict) -> int:
     """Collects and writes the missing parts of one task; returns the number of env steps."""
     steps = 0
     for part, n in job["parts"].items():
+        _check_space(job["root"], job["bytes"][part])
         td = _collect_part(job["suite"], job["task"], part, n, job["noise"], job["seed"], job["length"])
         write_task(job["root"], part, job["task"].name, td)
         steps += td.numel()
     return steps
+
+
+def _check_space(root: str | Path, need: int) -> None:
+    """Raises ``OSError(ENOSPC)`` if ``root``'s filesystem has less than ``need`` bytes free."""
+    free = shutil.disk_usage(root).free
+    if free < need:
+        raise OSError(errno.ENOSPC, f"{free / 2**20:.1f} MB free in {root}, the next task part needs "
+                      f"{need / 2**20:.1f} MB")
 
 
 def _start_method() -> str:
@@ -182,7 +211,7 @@ def _run_jobs(jobs: list[dict], workers: int, bar: tqdm) -> int:
     progress_queue = ctx.Queue()
     steps = 0
     with cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                initargs=(progress_queue,)) as pool:
+                                initargs=(progress_queue, os.getpid())) as pool:
         pending = {pool.submit(_collect_task, job) for job in jobs}
         try:
             while pending:
@@ -231,7 +260,7 @@ def _prepare(root: Path, meta: dict, overwrite: bool) -> None:
             raise ValueError(f"{root} holds a dataset collected with other settings "
                              f"(setting: (existing, requested)): {diff}; use another --out, the same "
                              "settings to resume, or --overwrite to discard it")
-    elif root.exists() and any(root.iterdir()):
+    elif root.exists() and any(p.name != LOCK_FILE for p in root.iterdir()):
         raise ValueError(f"{root} exists, is not empty and is not a dataset (no meta.json); choose "
                          "another --out")
     root.mkdir(parents=True, exist_ok=True)
@@ -268,6 +297,9 @@ def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, 
 
     Raises:
         ValueError: unknown suite or task, bad counts, or ``out`` holding other settings.
+        BlockingIOError: if another process is collecting into ``out``.
+        OSError: ``ENOSPC`` when the disk is full (checked before each task part), saying how
+            much space the missing parts need; the completed ones are kept.
     """
     if episodes < 1 or demos < 1:
         raise ValueError(f"episodes and demos must be >= 1, got {episodes} and {demos}")
@@ -281,20 +313,47 @@ def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, 
     task_names = [t.name for t in chosen] if tasks else None
     root = Path(out)
     meta = _settings(suite, suite_kwargs, chosen, task_names, episodes, demos, noise, seed)
+    with lock_directory(root, "dataset directory"):
+        return _collect(suite, root, meta, chosen, overwrite, workers, report, progress)
+
+
+def _missing(root: Path, jobs: list[dict]) -> list[tuple[dict, str]]:
+    """The ``(job, part)`` of ``jobs`` not written (yet)."""
+    return [(job, part) for job in jobs for part in job["parts"] if not (root / part / job["task"].name).is_dir()]
+
+
+def _collect(suite: Suite, root: Path, meta: dict, chosen: list[Task], overwrite: bool, workers: int,
+             report: bool, progress: bool) -> dict:
+    """The collection of :func:`collect` in the locked directory ``root``."""
     _prepare(root, meta, overwrite)
     dataset = ExpertDataset(root)
-
+    length = suite.max_episode_steps
     jobs = []
     for task in chosen:
-        wanted = {"episodes": episodes, "demos": demos} if task.split == "train" else {"demos": demos}
+        wanted = {"demos": meta["demos"]} if task.split != "train" else {"episodes": meta["episodes"],
+                                                                         "demos": meta["demos"]}
         parts = {p: n for p, n in wanted.items() if not (root / p / task.name).is_dir()}
         if parts:
-            jobs.append({"suite": suite, "task": task, "parts": parts, "noise": noise, "seed": seed,
-                         "length": suite.max_episode_steps, "root": str(root)})
+            jobs.append({"suite": suite, "task": task, "parts": parts, "noise": meta["noise"], "seed": meta["seed"],
+                         "length": length, "root": str(root),
+                         "bytes": {p: part_bytes(n, length, suite.obs_dim, suite.act_dim) for p, n in parts.items()}})
     total = sum(sum(job["parts"].values()) for job in jobs)
     start = time.perf_counter()
-    with tqdm(total=total, unit="episode", desc=f"collect {suite.name}", disable=not progress) as bar:
-        steps = _run_jobs(jobs, workers, bar)
+    try:
+        with tqdm(total=total, unit="episode", desc=f"collect {suite.name}", disable=not progress) as bar:
+            steps = _run_jobs(jobs, workers, bar)
+    except OSError as e:
+        if e.errno != errno.ENOSPC:
+            raise
+        missing = _missing(root, jobs)
+        need = sum(job["bytes"][part] for job, part in missing)
+        raise OSError(errno.ENOSPC, f"disk full while collecting into {root} ({e.strerror}); the completed "
+                      f"task parts are kept, the {len(missing)} still missing need {need / 2**20:.1f} MB: free "
+                      "space (or choose another --out) and run the same command again") from None
+    except KeyboardInterrupt:
+        n_parts = sum(map(len, (job["parts"] for job in jobs)))
+        raise KeyboardInterrupt(f"collection into {root} stopped with {n_parts - len(_missing(root, jobs))} of "
+                                f"{n_parts} task parts written (those are kept)") from None
     seconds = time.perf_counter() - start
     if jobs or not (root / "stats.json").is_file():
         write_json(root / "stats.json", compute_stats(dataset))
@@ -383,5 +442,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
 if __name__ == "__main__":
     try:
         main()
-    except (ValueError, FileNotFoundError) as err:  # a bad setting: the message, not a traceback
+    except (ValueError, OSError) as err:  # a bad setting, a full disk: the message, not a traceback
         raise SystemExit(f"error: {err}")
+    except KeyboardInterrupt as err:
+        raise SystemExit(f"interrupted: {err or 'collection stopped'}; the same command resumes")
