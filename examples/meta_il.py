@@ -18,6 +18,7 @@ import torch
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_hdt.envs.suite import get_suite
+from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.train.pipeline import (PipelineArgs, adaptation_tasks, parse_args, pipeline_config, run_main,
                                         run_offline, suite_kwargs)
 from torchrl_hdt.train.report import print_table, save_results, task_rows
@@ -46,26 +47,27 @@ def main() -> None:
     cfg = pipeline_config(args)
     kwargs = suite_kwargs(args)
     tasks = adaptation_tasks(get_suite(args.suite, **kwargs), cfg, args.tasks)
-    logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
+    with lock_directory(run_dir, "run directory"):  # one process per run directory
+        logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
 
-    # 1-3. expert data, DT pre-training (Algorithm 3), hypernetwork training (Algorithm 1)
-    off = run_offline(args.suite, cfg, run_dir, args.data_dir or run_dir / "data", args.workers,
-                      args.seed, logger, train_hypernet=args.init == "hypernet", suite_kwargs=kwargs)
+        # 1-3. expert data, DT pre-training (Algorithm 3), hypernetwork training (Algorithm 1)
+        off = run_offline(args.suite, cfg, run_dir, args.data_dir or run_dir / "data", args.workers,
+                          args.seed, logger, train_hypernet=args.init == "hypernet", suite_kwargs=kwargs)
 
-    # 4. meta-IL (Algorithm 4): the adapters start from hypernet(demo WITHOUT actions), then are
-    #    fine-tuned on the demonstration's expert actions
-    adapt_dir = adaptation_dir(run_dir / "adapt-il", off, cfg, "meta-il", args.init)  # one per setting
-    rows = task_rows(run_adaptation(off, cfg, "meta-il", tasks, args.seeds, adapt_dir, init=args.init,
-                                    logger=logger))
+        # 4. meta-IL (Algorithm 4): the adapters start from hypernet(demo WITHOUT actions), then are
+        #    fine-tuned on the demonstration's expert actions
+        adapt_dir = adaptation_dir(run_dir / "adapt-il", off, cfg, "meta-il", args.init)  # one per setting
+        rows = task_rows(run_adaptation(off, cfg, "meta-il", tasks, args.seeds, adapt_dir, init=args.init,
+                                        logger=logger))
 
-    # 5. the table and results.json
-    meta = {"suite": args.suite, "preset": args.preset, "model": cfg.model, "init": args.init,
-            "seeds": args.seeds, "config": cfg.to_dict(), "wall_time_s": round(time.perf_counter() - tic, 1)}
-    print_table(rows, f"meta-IL on {args.suite}, {cfg.model} ({args.init} init), preset {args.preset}",
-                columns=(("task", "task"), ("before", "success before"), ("after", "success after")))
-    save_results(run_dir / "results_meta_il.json", rows, meta)
-    save_results(adapt_dir / "results.json", rows, meta)  # kept per setting
-    log.info("wrote %s in %.0f s", run_dir / "results_meta_il.json", meta["wall_time_s"])
+        # 5. the table and results.json
+        meta = {"suite": args.suite, "preset": args.preset, "model": cfg.model, "init": args.init,
+                "seeds": args.seeds, "config": cfg.to_dict(), "wall_time_s": round(time.perf_counter() - tic, 1)}
+        print_table(rows, f"meta-IL on {args.suite}, {cfg.model} ({args.init} init), preset {args.preset}",
+                    columns=(("task", "task"), ("before", "success before"), ("after", "success after")))
+        save_results(run_dir / "results_meta_il.json", rows, meta)
+        save_results(adapt_dir / "results.json", rows, meta)  # kept per setting
+        log.info("wrote %s in %.0f s", run_dir / "results_meta_il.json", meta["wall_time_s"])
 
 
 if __name__ == "__main__":

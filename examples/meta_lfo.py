@@ -22,6 +22,7 @@ import torch
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_hdt.envs.suite import get_suite
+from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.train.pipeline import (PipelineArgs, adaptation_tasks, arg, parse_args, pipeline_config,
                                         run_main, run_offline, suite_kwargs)
 from torchrl_hdt.train.report import print_table, save_plot, save_results, task_rows
@@ -58,28 +59,29 @@ def main() -> None:
         cfg = cfg.replace(lfo_iterations=args.budget // cfg.lfo_episodes_per_iteration)
     kwargs = suite_kwargs(args)
     tasks = adaptation_tasks(get_suite(args.suite, **kwargs), cfg, args.tasks)
-    logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
+    with lock_directory(run_dir, "run directory"):  # one process per run directory
+        logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
 
-    # 1-3. expert data, DT pre-training (Algorithm 3), hypernetwork training (Algorithm 1)
-    off = run_offline(args.suite, cfg, run_dir, args.data_dir or run_dir / "data", args.workers,
-                      args.seed, logger, train_hypernet=args.init == "hypernet", suite_kwargs=kwargs)
-    log.info("%s | %s | model %s", off.suite, off.dataset, cfg.model)
+        # 1-3. expert data, DT pre-training (Algorithm 3), hypernetwork training (Algorithm 1)
+        off = run_offline(args.suite, cfg, run_dir, args.data_dir or run_dir / "data", args.workers,
+                          args.seed, logger, train_hypernet=args.init == "hypernet", suite_kwargs=kwargs)
+        log.info("%s | %s | model %s", off.suite, off.dataset, cfg.model)
 
-    # 4. meta-LfO (Algorithm 2) on every task, from its demonstration WITHOUT actions
-    adapt_dir = adaptation_dir(run_dir / "adapt", off, cfg, "meta-lfo", args.init)  # one per setting
-    rows = task_rows(run_adaptation(off, cfg, "meta-lfo", tasks, args.seeds, adapt_dir, init=args.init,
-                                    logger=logger))
+        # 4. meta-LfO (Algorithm 2) on every task, from its demonstration WITHOUT actions
+        adapt_dir = adaptation_dir(run_dir / "adapt", off, cfg, "meta-lfo", args.init)  # one per setting
+        rows = task_rows(run_adaptation(off, cfg, "meta-lfo", tasks, args.seeds, adapt_dir, init=args.init,
+                                        logger=logger))
 
-    # 5. the table, results.json and the plot
-    meta = {"suite": args.suite, "preset": args.preset, "model": cfg.model, "init": args.init,
-            "seeds": args.seeds, "observation": getattr(off.suite, "observation_note", ""),
-            "config": cfg.to_dict(), "wall_time_s": round(time.perf_counter() - tic, 1)}
-    print_table(rows, title=f"meta-LfO on {args.suite}, {cfg.model} ({args.init} init), preset {args.preset}")
-    save_results(run_dir / "results.json", rows, meta)
-    save_results(adapt_dir / "results.json", rows, meta)  # kept per setting
-    save_plot(run_dir / "success_vs_episodes.png", rows, f"meta-LfO on {args.suite}, {cfg.model}")
-    log.info("wrote %s and %s in %.0f s", run_dir / "results.json", run_dir / "success_vs_episodes.png",
-             meta["wall_time_s"])
+        # 5. the table, results.json and the plot
+        meta = {"suite": args.suite, "preset": args.preset, "model": cfg.model, "init": args.init,
+                "seeds": args.seeds, "observation": getattr(off.suite, "observation_note", ""),
+                "config": cfg.to_dict(), "wall_time_s": round(time.perf_counter() - tic, 1)}
+        print_table(rows, title=f"meta-LfO on {args.suite}, {cfg.model} ({args.init} init), preset {args.preset}")
+        save_results(run_dir / "results.json", rows, meta)
+        save_results(adapt_dir / "results.json", rows, meta)  # kept per setting
+        save_plot(run_dir / "success_vs_episodes.png", rows, f"meta-LfO on {args.suite}, {cfg.model}")
+        log.info("wrote %s and %s in %.0f s", run_dir / "results.json", run_dir / "success_vs_episodes.png",
+                 meta["wall_time_s"])
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """Bad input and damaged state are refused at once with a message naming them and what to do."""
 import os
+import signal
 import subprocess
 import sys
 from types import SimpleNamespace
@@ -13,7 +14,7 @@ from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, episode_layou
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.train import demo_without_actions, get_pipeline_preset
-from torchrl_hdt.train.pipeline import adaptation_tasks, suite_kwargs
+from torchrl_hdt.train.pipeline import adaptation_tasks, run_main, suite_kwargs
 from torchrl_hdt.train.runner import run_adaptation
 
 TINY = get_pipeline_preset("tiny")
@@ -230,3 +231,51 @@ def test_second_process_on_a_directory_refuses_at_once(held):
         assert (directory / ".lock").read_text() == f"{os.getpid()}\n"
         with lock_directory(directory):  # nested use in one process
             pass
+
+
+STAGE = """import sys, time, torch
+from torchrl_hdt.train.pipeline import run_main
+from torchrl_hdt.train.stage import Stage
+def step(it):
+    print("step", it, flush=True)
+    time.sleep(0.05)
+    return {}
+run_main(lambda: Stage("pretrain", sys.argv[1], 10**6, interval=5, progress=False).run({}, step))
+"""
+
+
+def test_ctrl_c_is_one_line_saying_where_and_that_the_command_resumes(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", STAGE, str(tmp_path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    while proc.stdout.readline() != "step 7\n":
+        pass
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1 and "Traceback" not in err, err
+    assert err.count("\n") == 1 and err.startswith("interrupted: stage pretrain stopped in iteration ")
+    assert "checkpointed: 5 iterations" in err and err.endswith("the same command resumes\n")
+
+
+def _use(directory):
+    with lock_directory(directory, "run directory"):
+        pass
+
+
+def test_run_main_makes_os_errors_one_line(tmp_path):
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SystemExit, match=r"error: \[Errno 17\] run directory .*file cannot be used \(File exists"):
+        run_main(lambda: _use(tmp_path / "file"))
+    with pytest.raises(SystemExit, match=r"error: .*Not a directory: .*file/run"):
+        run_main(lambda: _use(tmp_path / "file" / "run"))
+
+
+def test_read_only_run_directory(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=16k", "tmpfs", str(ro)], capture_output=True).returncode:
+        pytest.skip("cannot mount a read-only tmpfs here")
+    try:
+        with pytest.raises(OSError, match=rf"run directory {ro}/run cannot be used \(Read-only file system"):
+            _use(ro / "run")
+    finally:
+        subprocess.run(["umount", str(ro)], check=True)

@@ -136,3 +136,15 @@ def test_stale_temporaries_are_removed(tmp_path, monkeypatch):
     (tmp_path / ".fit.pt.tmp123").write_bytes(b"left by a killed process")
     run(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.prev.pt", "fit.pt"]
+
+
+def test_ctrl_c_says_which_stage_stopped_where(tmp_path):
+    net, opt, gen = make()
+
+    def step(it):
+        if it == 4:
+            raise KeyboardInterrupt
+        return {"loss": 0.0}
+
+    with pytest.raises(KeyboardInterrupt, match=r"stage fit stopped in iteration 5 of 7 \(checkpointed: 4 iterations"):
+        Stage("fit", tmp_path, 7, interval=2, progress=False).run({"net": net}, step)

@@ -35,11 +35,16 @@ def lock_directory(directory: str | Path, what: str = "directory") -> Iterator[P
     Raises:
         BlockingIOError: (an ``OSError``) at once if another process holds the lock:
             ``"<what> <directory> in use by PID <pid>"``.
+        OSError: if the directory cannot be created or written (a file, a read-only filesystem).
     """
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     path = directory / LOCK_FILE
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:  # a file, a read-only filesystem, no permission
+        raise OSError(e.errno, f"{what} {directory} cannot be used ({e.strerror}: {e.filename}); "
+                      "choose another") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

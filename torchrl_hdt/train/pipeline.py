@@ -75,15 +75,17 @@ class PipelineArgs:
 
 
 def run_main(main: Callable[[], None]) -> None:
-    """Runs a command's ``main``: a bad option (``ValueError``) ends in one line on stderr, and
-    Ctrl-C in one line saying that the same command resumes (every stage and finished result is
-    checkpointed), instead of a traceback."""
+    """Runs a command's ``main``: a bad option (``ValueError``) or an unusable file or directory
+    (``OSError``: a directory in use, a full disk, a read-only one) ends in one line on stderr, and
+    Ctrl-C in one line saying where it stopped and that the same command resumes (every stage and
+    finished result is checkpointed), instead of a traceback."""
     try:
         main()
-    except ValueError as e:
+    except (ValueError, OSError) as e:
         sys.exit(f"error: {e}")
-    except KeyboardInterrupt:
-        sys.exit("interrupted: finished stages and (task, seed) results are kept; the same command resumes")
+    except KeyboardInterrupt as e:
+        where = f"{e}; " if str(e) else ""
+        sys.exit(f"interrupted: {where}finished stages and (task, seed) results are kept; the same command resumes")
 
 
 def pipeline_config(args) -> PipelineConfig:

@@ -173,6 +173,9 @@ def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: S
                     history = lfo["history"]
                     first = first_success([h["success"] or [] for h in history])
                     curve = [(h["episodes"], h["success_rate"]) for h in history]
+            except KeyboardInterrupt as e:
+                raise KeyboardInterrupt(f"{setting} of task {task.name} seed {seed}: "
+                                        f"{e or 'stopped while evaluating'}") from None
             finally:
                 eval_env.close()
                 if lfo_env is not None and lfo_env is not eval_env:

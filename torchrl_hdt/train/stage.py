@@ -14,7 +14,8 @@ function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed numbe
   stage only; stale temporaries of an interrupted save are removed when the stage starts;
 * a finished stage's checkpoint is marked done: running it again loads the final state and returns
   at once (a no-op);
-* a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``.
+* a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``;
+* Ctrl-C raises a ``KeyboardInterrupt`` whose message says which stage stopped where.
 """
 from __future__ import annotations
 
@@ -187,18 +188,24 @@ class Stage:
             return {"iteration": start, "resumed_from": resumed_from, "history": history}
         bar = tqdm(total=self.iterations, initial=start, desc=self.name, disable=not self.progress,
                    dynamic_ncols=True, leave=True)
-        tic = time.perf_counter()
-        for it in range(start, self.iterations):
-            metrics = dict(step(it))
-            history.append(metrics)
-            scalars = {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}
-            if self.logger is not None:
-                for k, v in scalars.items():
-                    self.logger.log_scalar(f"{self.name}/{k}", v, step=it)
-            bar.set_postfix({k: f"{v:.4g}" for k, v in list(scalars.items())[:4]}, refresh=False)
-            bar.update(1)
-            if (it + 1) % self.interval == 0 or it + 1 == self.iterations:
-                self._save(state, it + 1, history)
-        bar.close()
+        tic, saved = time.perf_counter(), start
+        try:
+            for it in range(start, self.iterations):
+                metrics = dict(step(it))
+                history.append(metrics)
+                scalars = {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}
+                if self.logger is not None:
+                    for k, v in scalars.items():
+                        self.logger.log_scalar(f"{self.name}/{k}", v, step=it)
+                bar.set_postfix({k: f"{v:.4g}" for k, v in list(scalars.items())[:4]}, refresh=False)
+                bar.update(1)
+                if (it + 1) % self.interval == 0 or it + 1 == self.iterations:
+                    self._save(state, it + 1, history)
+                    saved = it + 1
+        except KeyboardInterrupt:  # say where: the message of the command's one line
+            raise KeyboardInterrupt(f"stage {self.name} stopped in iteration {it + 1} of {self.iterations} "
+                                    f"(checkpointed: {saved} iterations, {self.path})") from None
+        finally:
+            bar.close()
         log.info("%s: %d iterations in %.1f s", self.name, self.iterations - start, time.perf_counter() - tic)
         return {"iteration": self.iterations, "resumed_from": resumed_from, "history": history}
