@@ -279,3 +279,29 @@ def test_read_only_run_directory(tmp_path):
             _use(ro / "run")
     finally:
         subprocess.run(["umount", str(ro)], check=True)
+
+
+def test_presets_refuses_bad_sizes(capsys):
+    from torchrl_hdt.presets import main
+
+    with pytest.raises(SystemExit):
+        main(["--obs-dim", "-1"])
+    assert "--obs-dim and --act-dim must be >= 1, got -1 and 4" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda td: td.exclude("demo"), "reads a demonstration under 'demo'"),
+    (lambda td: td.exclude(("demo", "return_to_go")), "'demo' needs 'return_to_go' of shape \\[\\*B, H, D\\], got missing"),
+    (lambda td: td.set(("demo", "timestep"), torch.zeros(4, dtype=torch.long)), "needs 'timestep' of shape \\[\\*B, H\\]"),
+    (lambda td: td.set(("demo", "return_to_go"), torch.ones(4, 49, 1)), "disagree .*return_to_go \\[4, 49, 1\\]")])
+def test_hdt_actor_names_the_bad_demo_entry(change, match):
+    from conftest import make_demo, make_window
+
+    from torchrl_hdt.modules import DecisionTransformer, HyperNetwork, make_hdt_actor
+
+    dt = DecisionTransformer(obs_dim=6, act_dim=2, embed_dim=32, n_layers=2)
+    actor = make_hdt_actor(dt, HyperNetwork(6, 32, 2, bottleneck=4, embed_dim=16, z_dim=16))
+    td = make_window().set("demo", make_demo(h=50))
+    actor(td.clone())  # the well-formed input runs
+    with pytest.raises(ValueError, match=match):
+        actor(change(td))

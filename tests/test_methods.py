@@ -6,6 +6,7 @@ from torchrl_hdt.train import get_pipeline_preset
 from torchrl_hdt.train.methods import ABLATIONS, METHODS, SCALES, get_method
 from torchrl_hdt.train.pipeline import offline_keys
 from torchrl_hdt.envs.suite import get_suite
+from torchrl_hdt.train.protocol import task_splits
 
 
 @pytest.mark.parametrize("scale", SCALES)
@@ -30,3 +31,14 @@ def test_methods_share_pretraining_unless_the_backbone_differs():
         get_method("bc")
     with pytest.raises(ValueError, match="unknown scale"):
         get_method("hdt").model("huge")
+
+
+def test_the_few_training_tasks_ablation_pretrains_on_ten():
+    method, suite = get_method("hdt-train-10"), get_suite("pointmaze")
+    cfg = get_pipeline_preset("small").replace(model=method.model("small"), **method.settings)
+    few = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)["train"]
+    full = task_splits(suite, cfg.validation_tasks)["train"]
+    assert len(few) == 10 and len(full) == 40
+    spec = get_preset(cfg.model)
+    assert offline_keys(cfg, spec, {}, few, 0)[0] != offline_keys(cfg, spec, {}, full, 0)[0]
+    assert get_method("hdt").settings == {}

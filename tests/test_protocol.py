@@ -4,7 +4,7 @@ import torch
 
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.train import get_pipeline_preset
-from torchrl_hdt.train.protocol import STAGES, episode_seeds, settings_key, task_splits, validation_size
+from torchrl_hdt.train.protocol import STAGES, episode_seeds, evenly_spaced, settings_key, task_splits, validation_size
 
 
 @pytest.mark.parametrize("suite_name, sizes", [("pointmaze", (40, 10, 10)), ("metaworld-ml45", (36, 9, 5))])
@@ -19,6 +19,17 @@ def test_splits_are_disjoint_and_deterministic(suite_name, sizes):
     assert len(task_splits(suite, 0)["validation"]) == 0
     with pytest.raises(ValueError, match="n_validation"):
         task_splits(suite, len(suite.tasks_in("train")))
+
+
+def test_fewer_training_tasks_spread_over_the_training_split():
+    suite = get_suite("pointmaze")
+    full, few = task_splits(suite), task_splits(suite, n_train=10)
+    assert len(few["train"]) == 10 and set(few["train"]) < set(full["train"])
+    assert few["validation"] == full["validation"] and few["test"] == full["test"]
+    assert len({t.name.split("-")[0] for t in few["train"]}) == 2  # both start cells, not the first 10
+    assert evenly_spaced(full["train"], 0) == full["train"] == evenly_spaced(full["train"], 99)
+    with pytest.raises(ValueError, match="n_train"):
+        task_splits(suite, n_train=-1)
 
 
 def test_validation_size():

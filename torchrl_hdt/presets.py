@@ -98,6 +98,8 @@ def main(argv=None) -> None:
     parser.add_argument("--act-dim", type=int, default=4, help="action size (Meta-World: 4)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
+    if args.obs_dim < 1 or args.act_dim < 1:
+        parser.error(f"--obs-dim and --act-dim must be >= 1, got {args.obs_dim} and {args.act_dim}")
     rows = {name: count_parameters(spec, args.obs_dim, args.act_dim) for name, spec in PRESETS.items()}
     if args.json:
         print(json.dumps({"obs_dim": args.obs_dim, "act_dim": args.act_dim, "presets": rows}, indent=1))

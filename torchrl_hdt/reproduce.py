@@ -41,7 +41,7 @@ from torchrl_hdt.train.config import get_pipeline_preset
 from torchrl_hdt.train.figures import generated_adapters, plot_curves, plot_per_task, plot_tsne
 from torchrl_hdt.train.methods import ABLATIONS, METHODS, SCALES, get_method
 from torchrl_hdt.train.pipeline import run_main, run_offline
-from torchrl_hdt.train.protocol import SPLITS, task_splits
+from torchrl_hdt.train.protocol import SPLITS, evenly_spaced, task_splits
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 from torchrl_hdt.train.selection import LFO_RULES, rule_settings
 from torchrl_hdt.train.tables import ROW_KEYS, markdown_per_task, markdown_table, per_task, summarize_row
@@ -128,8 +128,6 @@ def reproduce(args) -> dict:
         if unknown:
             raise ValueError(f"--tasks {unknown} are not {args.split} tasks of {args.suite} ({', '.join(tasks)})")
         tasks = wanted
-    train_eval = [t.name for t in splits["train"][:: max(1, len(splits["train"]) // max(1, args.train_tasks))]]
-    train_eval = train_eval[:args.train_tasks]
     name = f"{args.suite}-{observation}-{args.scale}"
     root = Path(args.run_dir) / name
     out = root / f"results-{args.split}"
@@ -137,13 +135,16 @@ def reproduce(args) -> dict:
 
     logger = CSVLogger(exp_name="logs", log_dir=str(root))
     progress = not args.quiet
-    rows, per_task_tables, lfo_curves, il_curves, raw, timing, adapt_seconds = [], {}, {}, {}, {}, {}, {}
+    rows, per_task_tables, lfo_curves, il_curves, raw = [], {}, {}, {}, {}
+    timing, adapt_seconds, train_evaluated = {}, {}, {}
     tsne = None
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
-        cfg = base.replace(model=method.model(args.scale))
+        cfg = base.replace(model=method.model(args.scale), **method.settings)
         off = run_offline(args.suite, cfg, root, root / "data", args.workers, 0, logger,
                           train_hypernet=method.init == "hypernet", progress=progress, suite_kwargs=suite_kwargs)
+        # the Train column: greedy success on tasks this method's offline stages trained on
+        train_eval = [t.name for t in evenly_spaced(off.splits["train"], args.train_tasks)] if args.train_tasks else []
         adapt_root = root / "adapt"
 
         def run(setting, task_names, seeds, c=cfg, **kw):
@@ -176,6 +177,7 @@ def reproduce(args) -> dict:
             demos = {t.name: demo_without_actions(off.dataset.demos(t.name)[0]) for t in suite.tasks}
             path, tsne = plot_tsne(generated_adapters(off.hypernet, demos), split_of, out / "tsne_adapters.png",
                                    f"generated adapters, {name}")
+        train_evaluated[method.label] = train_eval
         timing[method.label] = round(time.perf_counter() - tic, 1)
         adapt_seconds[method.label] = round(sum(r.wall_s for rs in spent for r in rs), 1)
 
@@ -190,7 +192,7 @@ def reproduce(args) -> dict:
     if tsne is not None:
         figures.append(out / "tsne_adapters.png")
     meta = {"suite": args.suite, "observation": observation, "scale": args.scale, "split": args.split,
-            "tasks": tasks, "train_tasks_evaluated": train_eval, "seeds": args.seeds,
+            "tasks": tasks, "train_tasks_evaluated": train_evaluated, "seeds": args.seeds,
             "splits": {k: [t.name for t in v] for k, v in splits.items()},
             "config": base.to_dict(), "set": args.set, "rules": {r: LFO_RULES[r] for r in args.rules},
             "machine": machine_summary(), "torch_threads": torch.get_num_threads(), "wall_time_s": timing,

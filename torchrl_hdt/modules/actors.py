@@ -68,8 +68,17 @@ class HyperNetworkModule(TensorDictModuleBase):
         self.out_keys = [(keys.adapter, name) for name in hypernet.out_names]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        demo = tensordict.get(self.keys.demo)
-        obs, rtg, t = demo.get("observation"), demo.get("return_to_go"), demo.get("timestep")
+        demo = tensordict.get(self.keys.demo, None)
+        if not isinstance(demo, TensorDictBase):
+            raise ValueError(f"the hypernetwork reads a demonstration under {self.keys.demo!r}: a TensorDict "
+                             f"with 'observation' [*B, H, obs_dim], 'return_to_go' [*B, H, 1] and 'timestep' "
+                             f"[*B, H]; got {type(demo).__name__} (keys: {list(tensordict.keys())})")
+        obs, rtg, t = (_entry(demo, self.keys.demo, k, n) for k, n in (("observation", 1), ("return_to_go", 1),
+                                                                      ("timestep", 0)))
+        if not obs.shape[:-1] == rtg.shape[:-1] == t.shape:
+            raise ValueError(f"the entries of {self.keys.demo!r} disagree in their [*B, H] dims: observation "
+                             f"{list(obs.shape)}, return_to_go {list(rtg.shape)} (expected [*B, H, 1]), "
+                             f"timestep {list(t.shape)} (expected [*B, H])")
         mask, ids = demo.get("mask", None), demo.get("id", None)
         if ids is not None:  # one encoding per distinct demonstration
             batch = ids.shape
@@ -86,6 +95,15 @@ class HyperNetworkModule(TensorDictModuleBase):
         for key, out in zip(self.out_keys, outs):
             tensordict.set(key, out)
         return tensordict
+
+
+def _entry(td: TensorDictBase, where: str, key: str, event_dims: int) -> torch.Tensor:
+    """``td[key]``, a tensor with at least a batch and a time dim before ``event_dims`` more."""
+    value = td.get(key, None)
+    if not isinstance(value, torch.Tensor) or value.dim() < 2 + event_dims:
+        got = "missing" if value is None else f"shape {list(getattr(value, 'shape', []))}"
+        raise ValueError(f"{where!r} needs {key!r} of shape [*B, H{', D' * event_dims}], got {got}")
+    return value
 
 
 def make_dt_actor(backbone: nn.Module, keys: ActorKeys = ActorKeys()) -> TensorDictModule:

@@ -24,6 +24,9 @@ class PipelineConfig:
     #: training tasks held out of both offline stages as the validation split (where adaptation
     #: settings are tuned); -1: a fifth of them (PointMaze 10 of 50, ML45 9 of 45)
     validation_tasks: int = -1
+    #: training tasks the offline stages learn from, spread evenly over the rest of the training
+    #: split (0: all of them; 10: the paper's "HDT-small-train" ablation)
+    offline_tasks: int = 0
     # expert data
     episodes_per_task: int = 1000  #: noisy expert episodes per training task (PointMaze: 100)
     demos_per_task: int = 1
@@ -88,6 +91,8 @@ class PipelineConfig:
             raise ValueError(f"lfo_top_fraction must be in (0, 1], got {self.lfo_top_fraction}")
         if not 0 <= self.eps <= 1:
             raise ValueError(f"eps must be a rate in [0, 1], got {self.eps}")
+        if self.offline_tasks < 0:
+            raise ValueError(f"offline_tasks must be >= 0 (0: every training task), got {self.offline_tasks}")
         if self.validation_tasks < -1:
             raise ValueError(f"validation_tasks must be >= 0 (or -1: a fifth), got {self.validation_tasks}")
         positive = ("episodes_per_task", "demos_per_task", "context", "batch_per_task", "updates_per_iteration",

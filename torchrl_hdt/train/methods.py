@@ -30,12 +30,15 @@ class Method:
         label: the row label of the tables.
         models: model preset per scale size (``"small"`` serves ``tiny`` too).
         init: adapter initialisation, ``"hypernet"`` or ``"random"``.
+        settings: pipeline settings this row changes (``PipelineConfig`` fields), e.g. the
+            ablation that pre-trains on 10 training tasks.
     """
 
     name: str
     label: str
     models: dict = field(hash=False)
     init: str = "hypernet"
+    settings: dict = field(default_factory=dict, hash=False)
 
     def model(self, scale: str) -> str:
         if scale not in SCALES:
@@ -50,9 +53,12 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("pdt", "PDT (prompt-tuning)", {"small": "pdt-small", "paper": "pdt"}),
     Method("dt", "DT (full fine-tuning)", {"small": "dt-small", "paper": "dt"}),
 )}
-#: the paper's ablation rows (Table 4): DT size and adapter hidden size; not run by default
-#: (``--methods hdt-medium hdt-hidden-8 ...``). The medium DT is 128/6/4 at both scales.
+#: the paper's ablation rows (Table 4): fewer training tasks, DT size and adapter hidden size; not
+#: run by default (``--methods hdt-train-10 hdt-medium hdt-hidden-8 ...``). The medium DT is
+#: 128/6/4 at both scales.
 ABLATIONS: dict[str, Method] = {m.name: m for m in (
+    Method("hdt-train-10", "HDT, 10 training tasks", {"small": "hdt-small", "paper": "hdt"},
+           settings={"offline_tasks": 10}),
     Method("hdt-medium", "HDT, DT medium", {"small": "hdt-medium", "paper": "hdt-medium"}),
     *(Method(f"hdt-hidden-{h}", f"HDT, adapter hidden {h}",
              {"small": f"hdt-small-hidden-{h}", "paper": f"hdt-hidden-{h}"}) for h in (8, 4, 2)),

@@ -101,7 +101,7 @@ def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] =
     checked before any work starts: unknown names, repeats and tasks the offline stages train on
     (adapting to those is not adaptation) are refused; validation tasks are allowed."""
     names = [n for n in (names.split(",") if isinstance(names, str) else names) if n]
-    splits = task_splits(suite, cfg.validation_tasks)
+    splits = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)
     if not names:
         return [t.name for t in splits["test"]]
     if len(set(names)) != len(names):
@@ -183,7 +183,7 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
             suite_kwargs=suite_kwargs)
     dataset = ExpertDataset(data_dir)
     dataset.verify(hashes=True)  # every byte trained on or adapted from is the one collected
-    splits = task_splits(suite, cfg.validation_tasks)
+    splits = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
     spec = get_preset(cfg.model)
     backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)

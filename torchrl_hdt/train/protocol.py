@@ -23,7 +23,7 @@ import numpy as np
 
 from torchrl_hdt.envs.suite import Suite, Task
 
-__all__ = ["SPLITS", "task_splits", "validation_size", "episode_seeds", "settings_key", "STAGES"]
+__all__ = ["SPLITS", "task_splits", "validation_size", "evenly_spaced", "episode_seeds", "settings_key", "STAGES"]
 
 SPLITS = ("train", "validation", "test")
 #: the stages whose episodes get seeds (their index enters every seed)
@@ -41,7 +41,21 @@ def validation_size(n_train: int) -> int:
     return min(max(1, n_train // 5), n_train - 1) if n_train > 1 else 0
 
 
-def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0) -> dict[str, list[Task]]:
+def evenly_spaced(items: list, n: int) -> list:
+    """``n`` of ``items`` spread evenly over them, in order (all of them where ``n`` is 0 or more
+    than there are).
+
+    Examples:
+        >>> evenly_spaced(list(range(10)), 3), evenly_spaced([1, 2], 0)
+        ([0, 3, 6], [1, 2])
+    """
+    if n <= 0 or n >= len(items):
+        return list(items)
+    return [items[i * len(items) // n] for i in range(n)]
+
+
+def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0,
+                n_train: int = 0) -> dict[str, list[Task]]:
     """``{"train": [...], "validation": [...], "test": [...]}``: the validation tasks are drawn
     (seeded, without replacement) from the suite's training tasks and removed from "train".
 
@@ -50,6 +64,9 @@ def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0) ->
         n_validation: how many training tasks to hold out (``None`` or negative, e.g.
             ``PipelineConfig.validation_tasks``' -1: :func:`validation_size`).
         seed: the draw's seed (the split is a pure function of the suite's task table and it).
+        n_train: keep only this many training tasks, spread evenly over the rest (0: all of them;
+            ``PipelineConfig.offline_tasks``, the paper's "HDT-small-train" ablation); the ones
+            left out are in no split.
 
     Examples:
         >>> from torchrl_hdt.envs.suite import get_suite
@@ -64,7 +81,9 @@ def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0) ->
     if not 0 <= n < len(train):
         raise ValueError(f"n_validation must be in [0, {len(train)}) (the suite's training tasks), got {n}")
     held = set(np.random.default_rng([seed, 0x5A11D]).choice(len(train), size=n, replace=False).tolist())
-    return {"train": [t for i, t in enumerate(train) if i not in held],
+    if n_train < 0:
+        raise ValueError(f"n_train must be >= 0 (0: every training task), got {n_train}")
+    return {"train": evenly_spaced([t for i, t in enumerate(train) if i not in held], n_train),
             "validation": [t for i, t in enumerate(train) if i in held], "test": test}
 
 
