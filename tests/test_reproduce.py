@@ -79,3 +79,12 @@ def test_bad_options_fail_at_once(tmp_path, extra, message):
     proc = reproduce(tmp_path, *extra)
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
     assert not any(tmp_path.iterdir())  # nothing started
+
+
+def test_a_second_process_on_the_run_directory_refuses_at_once(tmp_path):
+    from torchrl_hdt.lock import lock_directory
+
+    with lock_directory(tmp_path / "pointmaze-goal-observable-tiny", "run directory"):
+        proc = reproduce(tmp_path)
+    assert proc.returncode != 0
+    assert "in use by PID" in proc.stderr and "Traceback" not in proc.stderr

@@ -30,14 +30,16 @@ import logging
 import shutil
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 
-from torchrl_hdt.envs.suite import available_suites, get_suite
+from torchrl_hdt.envs.suite import Suite, available_suites, get_suite
+from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.train.adapt import demo_without_actions
-from torchrl_hdt.train.config import get_pipeline_preset
+from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
 from torchrl_hdt.train.figures import generated_adapters, plot_curves, plot_per_task, plot_tsne
 from torchrl_hdt.train.methods import ABLATIONS, METHODS, SCALES, get_method
 from torchrl_hdt.train.pipeline import run_main, run_offline
@@ -110,8 +112,20 @@ def _validate(args) -> None:
         raise ValueError("--train-tasks and --episode-steps must be >= 0, --threads and --workers >= 1")
 
 
-def reproduce(args) -> dict:
-    """Runs (or resumes) the comparison; returns the written ``results.json`` object."""
+class Plan(NamedTuple):
+    """What one invocation runs, from its options (checked, nothing written yet)."""
+
+    observation: str
+    suite_kwargs: dict
+    base: PipelineConfig
+    suite: Suite
+    splits: dict
+    tasks: list
+    root: Path
+
+
+def plan(args) -> Plan:
+    """Every option checked before any work starts (nothing is written)."""
     _validate(args)
     observation = _observation(args)
     suite_kwargs = {"goal_observable": observation == "goal-observable"} if args.suite == "pointmaze" else {}
@@ -120,7 +134,6 @@ def reproduce(args) -> dict:
     base = get_pipeline_preset(args.scale).override(args.set)
     suite = get_suite(args.suite, **suite_kwargs)
     splits = task_splits(suite, base.validation_tasks)
-    split_of = {t.name: s for s, ts in splits.items() for t in ts}
     tasks = [t.name for t in splits[args.split]]
     if args.tasks:
         wanted = args.tasks.split(",")
@@ -128,8 +141,22 @@ def reproduce(args) -> dict:
         if unknown:
             raise ValueError(f"--tasks {unknown} are not {args.split} tasks of {args.suite} ({', '.join(tasks)})")
         tasks = wanted
-    name = f"{args.suite}-{observation}-{args.scale}"
-    root = Path(args.run_dir) / name
+    return Plan(observation, suite_kwargs, base, suite, splits, tasks,
+                Path(args.run_dir) / f"{args.suite}-{observation}-{args.scale}")
+
+
+def reproduce(args) -> dict:
+    """Runs (or resumes) the comparison, one process per run directory; returns the written
+    ``results.json`` object."""
+    p = plan(args)
+    with lock_directory(p.root, "run directory"):
+        return _compare(args, p)
+
+
+def _compare(args, p: Plan) -> dict:
+    observation, suite_kwargs, base, suite, splits, tasks, root = p
+    split_of = {t.name: s for s, ts in splits.items() for t in ts}
+    name = root.name
     out = root / f"results-{args.split}"
     from torchrl.record.loggers.csv import CSVLogger
 
