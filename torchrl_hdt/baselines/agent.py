@@ -1,0 +1,127 @@
+"""One baseline's learner: its networks, TorchRL loss, optimiser and target-network updates.
+
+The losses are TorchRL's, never re-implemented: ``TD3BCLoss``, ``CQLLoss`` and ``IQLLoss`` (two
+Q-networks each, targets updated by ``SoftUpdate``), and for BC the action-MSE loss every HDT stage
+uses (:class:`~torchrl_hdt.objectives.ActionMSELoss`, on the actor's ``"action"``). Every
+``loss_*`` term of a loss (but CQL's warm-up ``loss_actor_bc``) is summed into one backward pass and one Adam step (TorchRL's losses
+detach what each term must not train), with the actor's parameters at ``actor_lr`` and the rest
+(critics, CQL's entropy coefficient) at ``critic_lr``.
+
+Examples:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from torchrl_hdt.baselines.specs import BaselineSpec
+    >>> agent = Agent(BaselineSpec("td3bc", hidden=(32,), batch_size=8), obs_dim=4, act_dim=2)
+    >>> n = 8
+    >>> batch = TensorDict({"observation": torch.randn(n, 4), "action": torch.rand(n, 2) * 2 - 1,
+    ...                     ("next", "observation"): torch.randn(n, 4), ("next", "reward"): torch.ones(n, 1),
+    ...                     ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+    ...                     ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool)}, [n])
+    >>> sorted(agent.update(batch))
+    ['loss', 'loss_actor', 'loss_qvalue']
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.objectives import CQLLoss, IQLLoss, LossModule, SoftUpdate, TD3BCLoss
+
+from torchrl_hdt.baselines.networks import (GreedyPolicy, NormalizedMLP, action_spec, make_actor, make_qvalue,
+                                            make_value)
+from torchrl_hdt.baselines.specs import BaselineSpec
+from torchrl_hdt.objectives import ActionMSELoss
+
+__all__ = ["Agent", "make_loss"]
+
+#: loss terms not optimised: CQL's behaviour-cloning actor loss, which TorchRL's CQL recipe uses
+#: instead of ``loss_actor`` during a warm-up (d3rlpy's CQL, the paper's, has none)
+UNUSED_TERMS = ("loss_actor_bc",)
+
+
+def make_loss(spec: BaselineSpec, actor: TensorDictModuleBase, obs_dim: int, act_dim: int,
+              stats: dict | None = None) -> LossModule:
+    """The TorchRL loss of ``spec.algorithm`` training ``actor`` and fresh critics (normalising
+    with ``stats``: they are copied into the loss's target networks as it is built)."""
+    if spec.algorithm == "bc":
+        loss = ActionMSELoss(actor)
+        loss.set_keys(action_pred="action")  # the actor overwrites "action" in a copy; the target is read first
+        return loss
+    qvalue = _with_stats(make_qvalue(obs_dim, act_dim, spec.hidden), stats)
+    kwargs = dict(loss_function="l2", **spec.loss_kwargs)
+    if spec.algorithm == "td3bc":
+        loss = TD3BCLoss(actor, qvalue, action_spec=action_spec(act_dim), **kwargs)
+    elif spec.algorithm == "cql":
+        loss = CQLLoss(actor, qvalue, action_spec=action_spec(act_dim), **kwargs)
+    else:
+        loss = IQLLoss(actor, qvalue, _with_stats(make_value(obs_dim, spec.hidden), stats), **kwargs)
+    loss.make_value_estimator(gamma=spec.gamma)
+    return loss
+
+
+def _with_stats(module: nn.Module, stats: dict | None) -> nn.Module:
+    if stats is not None:
+        for m in module.modules():
+            if isinstance(m, NormalizedMLP):
+                m.set_stats(stats["obs_loc"], stats["obs_scale"])
+    return module
+
+
+class Agent:
+    """The networks, loss, Adam optimiser and target updates of one baseline.
+
+    Args:
+        spec: the baseline's settings.
+        obs_dim, act_dim: sizes.
+        stats: the training tasks' observation statistics (``obs_loc``, ``obs_scale``, see
+            :func:`~torchrl_hdt.data.dataset.compute_stats`); every network normalises with them.
+
+    Attributes:
+        actor: the trained actor (``"observation" -> "action"``).
+        loss: the TorchRL loss (holds every network and the target copies).
+        policy: the greedy env policy (:class:`~torchrl_hdt.baselines.networks.GreedyPolicy`).
+    """
+
+    def __init__(self, spec: BaselineSpec, obs_dim: int, act_dim: int, stats: dict | None = None):
+        self.spec = spec
+        self.actor = _with_stats(make_actor(obs_dim, act_dim, spec.hidden, spec.algorithm in ("cql", "iql")), stats)
+        self.loss = make_loss(spec, self.actor, obs_dim, act_dim, stats)
+        actor_ids = {id(p) for p in self.actor.parameters()}
+        rest = [p for p in self.loss.parameters() if id(p) not in actor_ids]
+        groups = [{"params": list(self.actor.parameters()), "lr": spec.actor_lr}]
+        if rest:
+            groups.append({"params": rest, "lr": spec.critic_lr})
+        self.optimizer = torch.optim.Adam(groups)
+        self.target_updater = None if spec.algorithm == "bc" else SoftUpdate(self.loss, tau=spec.tau)
+        self.policy = GreedyPolicy(self.actor)
+
+    def parameters(self) -> list[nn.Parameter]:
+        """Everything the optimiser trains."""
+        return [p for group in self.optimizer.param_groups for p in group["params"]]
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """One gradient step on ``batch`` (transitions); returns ``"loss"`` and every ``loss_*`` term."""
+        out = self.loss(batch.clone(False))
+        terms = {k: v for k, v in out.items() if k.startswith("loss") and k not in UNUSED_TERMS}
+        loss = sum(terms.values())
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite {self.spec.algorithm} loss {terms}: check the data and learning rates")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        if self.target_updater is not None:
+            self.target_updater.step()
+        return {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in terms.items() if k != "loss"}}
+
+    @property
+    def num_parameters(self) -> int:
+        """Trained parameters (the actor, and the critics of the RL baselines)."""
+        return sum(p.numel() for p in self.parameters())
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])

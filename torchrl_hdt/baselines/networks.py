@@ -1,0 +1,124 @@
+"""The baselines' networks: TorchRL ``MLP`` s on the normalised agent observation, wrapped as
+TorchRL actors and value operators.
+
+* :func:`make_actor`: deterministic (BC, TD3+BC: ``tanh`` of an MLP, writes ``"action"``) or a
+  ``ProbabilisticActor`` with a ``TanhNormal`` (CQL, IQL);
+* :func:`make_qvalue`: ``Q(observation, action)`` writing ``"state_action_value"``;
+* :func:`make_value`: ``V(observation)`` writing ``"state_value"`` (IQL);
+* :class:`GreedyPolicy`: the env policy of evaluation and online collection (a probabilistic
+  actor's deterministic action, whatever exploration type the caller set).
+
+Every network normalises its observation with the training tasks' statistics
+(:class:`NormalizedMLP`, buffers saved with the weights), as the DT does.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+
+__all__ = ["NormalizedMLP", "make_actor", "make_qvalue", "make_value", "GreedyPolicy", "action_spec"]
+
+
+class NormalizedMLP(nn.Module):
+    """``mlp(cat((observation - obs_loc) / obs_scale, *others))``, then ``head``.
+
+    Args:
+        obs_dim: observation size.
+        extra_dim: size of the other inputs (the action of a Q-network).
+        out_features: output size.
+        hidden: hidden layer sizes (ReLU).
+        head: module applied to the output (``nn.Tanh()``, ``NormalParamExtractor()``, ...).
+
+    Examples:
+        >>> import torch
+        >>> net = NormalizedMLP(3, 2, 1, hidden=(16,))
+        >>> net.set_stats(obs_loc=[1.0, 0.0, 0.0], obs_scale=[2.0, 1.0, 1.0])
+        >>> net(torch.zeros(5, 3), torch.zeros(5, 2)).shape
+        torch.Size([5, 1])
+    """
+
+    def __init__(self, obs_dim: int, extra_dim: int, out_features: int, hidden: Sequence[int],
+                 head: nn.Module | None = None):
+        super().__init__()
+        self.register_buffer("obs_loc", torch.zeros(obs_dim))
+        self.register_buffer("obs_scale", torch.ones(obs_dim))
+        self.mlp = MLP(in_features=obs_dim + extra_dim, out_features=out_features, num_cells=list(hidden),
+                       activation_class=nn.ReLU)
+        self.head = head if head is not None else nn.Identity()
+
+    @torch.no_grad()
+    def set_stats(self, obs_loc, obs_scale) -> None:
+        """Copies the observation statistics in (lists, arrays or tensors)."""
+        obs_scale = torch.as_tensor(obs_scale, dtype=torch.float32)
+        if obs_scale.shape != self.obs_scale.shape or not bool((obs_scale > 0).all()):
+            raise ValueError(f"obs_scale must be {tuple(self.obs_scale.shape)} positive values, got {obs_scale}")
+        self.obs_loc.copy_(torch.as_tensor(obs_loc, dtype=torch.float32))
+        self.obs_scale.copy_(obs_scale)
+
+    def forward(self, observation: torch.Tensor, *others: torch.Tensor) -> torch.Tensor:
+        return self.head(self.mlp((observation - self.obs_loc) / self.obs_scale, *others))
+
+
+def action_spec(act_dim: int) -> Bounded:
+    """The suites' action space: ``[-1, 1]`` per dimension."""
+    return Bounded(-1.0, 1.0, shape=(act_dim,))
+
+
+def make_actor(obs_dim: int, act_dim: int, hidden: Sequence[int], stochastic: bool) -> TensorDictModuleBase:
+    """``"observation" -> "action"``: ``tanh(MLP)`` (deterministic) or a ``TanhNormal``
+    ``ProbabilisticActor`` (``stochastic``, also writing ``"loc"`` and ``"scale"``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> actor = make_actor(4, 2, (32,), stochastic=True)
+        >>> actor(TensorDict(observation=torch.randn(3, 4), batch_size=[3]))["action"].shape
+        torch.Size([3, 2])
+    """
+    if not stochastic:
+        return TensorDictModule(NormalizedMLP(obs_dim, 0, act_dim, hidden, nn.Tanh()), ["observation"], ["action"])
+    net = NormalizedMLP(obs_dim, 0, 2 * act_dim, hidden, NormalParamExtractor())
+    return ProbabilisticActor(TensorDictModule(net, ["observation"], ["loc", "scale"]), in_keys=["loc", "scale"],
+                              spec=action_spec(act_dim), distribution_class=TanhNormal,
+                              distribution_kwargs={"low": -1.0, "high": 1.0}, return_log_prob=False)
+
+
+def make_qvalue(obs_dim: int, act_dim: int, hidden: Sequence[int]) -> ValueOperator:
+    """``("observation", "action") -> "state_action_value"``."""
+    return ValueOperator(NormalizedMLP(obs_dim, act_dim, 1, hidden), in_keys=["observation", "action"])
+
+
+def make_value(obs_dim: int, hidden: Sequence[int]) -> ValueOperator:
+    """``"observation" -> "state_value"``."""
+    return ValueOperator(NormalizedMLP(obs_dim, 0, 1, hidden), in_keys=["observation"])
+
+
+class GreedyPolicy(TensorDictModuleBase):
+    """Runs ``actor`` under ``ExplorationType.DETERMINISTIC`` (a ``TanhNormal``'s deterministic
+    action), whatever the caller set: TorchRL's ``Collector`` samples by default, and the
+    baselines explore online as HDT does, ε-greedily around the greedy action.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> policy = GreedyPolicy(make_actor(4, 2, (32,), stochastic=True))
+        >>> td = TensorDict(observation=torch.randn(3, 4), batch_size=[3])
+        >>> torch.equal(policy(td.clone())["action"], policy(td.clone())["action"])
+        True
+    """
+
+    def __init__(self, actor: TensorDictModuleBase):
+        super().__init__()
+        self.actor = actor
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            return self.actor(tensordict)

@@ -1,0 +1,83 @@
+"""The offline-RL baselines' settings: one preset per algorithm, d3rlpy's defaults.
+
+The paper's appendix runs BC, TD3+BC, CQL and IQL with d3rlpy; its defaults are two hidden layers
+of 256 units for every network, batches of 256 transitions, γ = 0.99, τ = 0.005, and these
+learning rates and loss settings. How long each trains comes from the pipeline preset
+(:mod:`torchrl_hdt.train.config`): ``pretrain_iterations`` offline iterations and
+``il_iterations`` meta-IL updates and ``lfo_iterations`` x ``lfo_episodes_per_iteration`` online
+episodes with ``lfo_updates_per_iteration`` updates after each iteration, as HDT gets;
+:attr:`BaselineSpec.updates_per_iteration` sets the updates of an offline iteration.
+
+Examples:
+    >>> spec = get_baseline_preset("iql")
+    >>> spec.algorithm, spec.hidden, spec.loss_kwargs["expectile"], spec.online
+    ('iql', (256, 256), 0.7, True)
+    >>> get_baseline_preset("td3bc").online  # the appendix runs TD3+BC offline only
+    False
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = ["ALGORITHMS", "BaselineSpec", "BASELINE_PRESETS", "get_baseline_preset"]
+
+#: the algorithms, and whether the paper's appendix fine-tunes them online (meta-LfO): BC and
+#: TD3+BC have no meta-LfO entry there ("-"), CQL and IQL are "trained in an online manner"
+ALGORITHMS = {"bc": False, "td3bc": False, "cql": True, "iql": True}
+
+
+@dataclass(frozen=True)
+class BaselineSpec:
+    """One baseline's networks and optimisation.
+
+    Args:
+        algorithm: ``"bc"`` (action MSE), ``"td3bc"``, ``"cql"`` or ``"iql"`` (TorchRL's
+            ``TD3BCLoss``, ``CQLLoss``, ``IQLLoss``).
+        hidden: hidden layer sizes of every network (actor, Q-values, state value).
+        batch_size: transitions per update.
+        updates_per_iteration: gradient updates per offline iteration.
+        actor_lr, critic_lr: Adam learning rates of the actor and of everything else (critics,
+            CQL's entropy coefficient).
+        gamma: discount.
+        tau: soft target-update rate (TD3+BC, CQL, IQL's Q targets).
+        loss_kwargs: keyword arguments of the TorchRL loss.
+    """
+
+    algorithm: str
+    hidden: tuple = (256, 256)
+    batch_size: int = 256
+    updates_per_iteration: int = 100
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    loss_kwargs: dict = field(default_factory=dict, hash=False)
+
+    def __post_init__(self):
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ValueError(f"hidden must be positive layer sizes, got {self.hidden}")
+        if self.batch_size < 1 or self.updates_per_iteration < 1:
+            raise ValueError("batch_size and updates_per_iteration must be >= 1")
+        if not (self.actor_lr > 0 and self.critic_lr > 0 and 0 <= self.gamma <= 1 and 0 < self.tau <= 1):
+            raise ValueError("learning rates must be > 0, gamma in [0, 1] and tau in (0, 1]")
+
+    @property
+    def online(self) -> bool:
+        """Whether the method has a meta-LfO (online fine-tuning) row."""
+        return ALGORITHMS[self.algorithm]
+
+
+BASELINE_PRESETS: dict[str, BaselineSpec] = {
+    "bc": BaselineSpec("bc", actor_lr=1e-3),
+    "td3bc": BaselineSpec("td3bc", loss_kwargs={"alpha": 2.5, "policy_noise": 0.2, "noise_clip": 0.5}),
+    "cql": BaselineSpec("cql", actor_lr=1e-4, loss_kwargs={"min_q_weight": 5.0, "num_random": 10}),
+    "iql": BaselineSpec("iql", loss_kwargs={"expectile": 0.7, "temperature": 3.0}),
+}
+
+
+def get_baseline_preset(name: str) -> BaselineSpec:
+    if name not in BASELINE_PRESETS:
+        raise ValueError(f"unknown baseline preset {name!r}; available: {', '.join(BASELINE_PRESETS)}")
+    return BASELINE_PRESETS[name]
