@@ -1,0 +1,93 @@
+"""The baselines' adaptation: a copy of the offline agent, all of it fine-tuned, HDT's episode seeds."""
+import dataclasses
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_hdt.baselines import adapt as baseline_adapt
+from torchrl_hdt.baselines.adapt import BaselineAdaptation
+from torchrl_hdt.baselines.agent import Agent
+from torchrl_hdt.baselines.offline import BaselineOffline
+from torchrl_hdt.baselines.specs import get_baseline_preset
+from torchrl_hdt.collectors.online import make_rollout_env
+from torchrl_hdt.envs.suite import get_suite
+from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train.protocol import episode_seeds
+
+T, TASK = 20, "s3_2-g1_1"
+CFG = get_pipeline_preset("tiny").replace(lfo_episodes_per_iteration=2, eval_episodes=2, lfo_greedy_episodes=1)
+SUITE = get_suite("pointmaze", max_episode_steps=T)
+
+
+def offline(algorithm):
+    spec = dataclasses.replace(get_baseline_preset(algorithm), hidden=(32,), batch_size=16)
+    stats = {"obs_loc": [0.0] * SUITE.obs_dim, "obs_scale": [1.0] * SUITE.obs_dim}
+    return BaselineOffline(SUITE, None, spec, Agent(spec, SUITE.obs_dim, SUITE.act_dim, stats), stats)
+
+
+def demo():
+    g = torch.Generator().manual_seed(1)
+    return TensorDict({"observation": torch.randn(T, SUITE.obs_dim, generator=g),
+                       "action": torch.rand(T, SUITE.act_dim, generator=g) * 2 - 1,
+                       ("next", "reward"): torch.ones(T, 1), "return_to_go": torch.arange(T, 0, -1.0)[:, None]}, [T])
+
+
+def record_seeds(monkeypatch) -> list:
+    seen, real = [], baseline_adapt.seed_episodes
+    monkeypatch.setattr(baseline_adapt, "seed_episodes", lambda env, seeds: (seen.append(list(seeds)), real(env, seeds)))
+    return seen
+
+
+def state(agent):
+    return {k: v.clone() for k, v in agent.state_dict()["loss"].items()}
+
+
+@pytest.mark.parametrize("algorithm", ["bc", "td3bc", "cql", "iql"])
+def test_meta_il_fine_tunes_every_network_of_a_copy_only(algorithm, tmp_path):
+    off = offline(algorithm)
+    source = state(off.agent)
+    adaptation = BaselineAdaptation(off.new_agent(), SUITE)
+    assert all(torch.equal(v, source[k]) for k, v in state(adaptation.agent).items())  # a faithful copy
+    adaptation.meta_il(demo(), CFG.replace(il_iterations=3), tmp_path, progress=False)
+    assert all(torch.equal(v, source[k]) for k, v in state(off.agent).items())  # the offline agent is untouched
+    trained = {id(p) for p in adaptation.agent.parameters()}
+    assert trained == {id(p) for p in adaptation.agent.loss.parameters()}  # everything the loss holds is trained
+    assert all(not torch.equal(p, q) for p, q in zip(adaptation.agent.parameters(), off.agent.parameters()))
+
+
+def test_meta_il_needs_the_demo_actions(tmp_path):
+    with pytest.raises(ValueError, match="expert actions"):
+        BaselineAdaptation(offline("bc").new_agent(), SUITE).meta_il(demo().exclude("action"), CFG, tmp_path)
+
+
+def test_evaluation_is_greedy_and_seeded_per_episode(monkeypatch):
+    seen = record_seeds(monkeypatch)
+    adaptation, task = BaselineAdaptation(offline("iql").new_agent(), SUITE), SUITE.task(TASK)
+    env = make_rollout_env(SUITE, task, CFG.eval_episodes, 10.0)
+    seeds = episode_seeds(0, task.task_id, "eval-before", 0, CFG.eval_episodes)
+    first, again = (adaptation.evaluate(task, 10.0, env, seeds) for _ in range(2))
+    env.close()
+    assert seen == [seeds, seeds] and first == again
+    assert set(first) == {"success_rate", "mean_return", "success", "return"} and len(first["success"]) == 2
+
+
+def test_meta_lfo_collects_hdts_budget_with_hdts_seeds_and_resumes(monkeypatch, tmp_path):
+    seen = record_seeds(monkeypatch)
+    adaptation, task = BaselineAdaptation(offline("cql").new_agent(), SUITE), SUITE.task(TASK)
+    env = make_rollout_env(SUITE, task, CFG.lfo_episodes_per_iteration, 10.0)
+    before = [p.clone() for p in adaptation.agent.parameters()]
+    out = adaptation.meta_lfo(SUITE, task, demo().exclude("action"), CFG, tmp_path, seed=3, progress=False, env=env)
+    history = out["history"]
+    assert [h["episodes"] for h in history] == [2, 4] and all(len(h["success"]) == 2 for h in history)
+    assert seen == [episode_seeds(3, task.task_id, "online", it, 2) for it in range(CFG.lfo_iterations)]
+    assert all(not torch.equal(p, q) for p, q in zip(before, adaptation.agent.parameters()))
+    again = adaptation.meta_lfo(SUITE, task, demo().exclude("action"), CFG, tmp_path, seed=3, progress=False, env=env)
+    env.close()
+    assert again["resumed_from"] == CFG.lfo_iterations and again["history"] == history
+
+
+def test_bc_and_td3bc_have_no_meta_lfo(tmp_path):
+    for algorithm in ("bc", "td3bc"):
+        with pytest.raises(ValueError, match="offline only"):
+            BaselineAdaptation(offline(algorithm).new_agent(), SUITE).meta_lfo(SUITE, TASK, demo(), CFG, tmp_path)

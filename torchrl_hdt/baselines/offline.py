@@ -1,0 +1,96 @@
+"""The baselines' offline stage: multi-task training on the expert transitions of the training tasks.
+
+The same data and split as the DT's pre-training: the expert dataset of the pipeline preset
+(collected, or resumed, and verified as :func:`~torchrl_hdt.train.pipeline.run_offline` does), the
+training tasks less the validation split (:func:`~torchrl_hdt.train.protocol.task_splits`), one
+agent over all of them (the observation is the suite's agent observation, with no task or
+demonstration input: the paper's appendix gives these baselines none), the observation statistics
+of the training tasks only. It runs ``cfg.pretrain_iterations`` iterations of
+``spec.updates_per_iteration`` updates as a resumable :class:`~torchrl_hdt.train.stage.Stage`;
+the checkpoint goes to ``<run_dir>/checkpoints/<algorithm>-<key>/``, keyed by what made it
+(:func:`baseline_key`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from torchrl_hdt.baselines.agent import Agent
+from torchrl_hdt.baselines.specs import BaselineSpec, get_baseline_preset
+from torchrl_hdt.baselines.transitions import episode_transitions, transition_buffer
+from torchrl_hdt.data.collect import collect
+from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, read_json, write_json
+from torchrl_hdt.envs.suite import Suite, get_suite
+from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.protocol import settings_key, task_splits
+from torchrl_hdt.train.stage import Stage
+
+__all__ = ["BaselineOffline", "baseline_key", "run_baseline_offline"]
+
+
+@dataclass
+class BaselineOffline:
+    """What the offline stage produces (the counterpart of
+    :class:`~torchrl_hdt.train.pipeline.Offline`): the trained ``agent``, the ``stats`` it
+    normalises with, the task splits and ``key``, naming what made it."""
+
+    suite: Suite
+    dataset: ExpertDataset
+    spec: BaselineSpec
+    agent: Agent
+    stats: dict
+    splits: dict = field(default_factory=dict)
+    key: str = ""
+
+    def new_agent(self) -> Agent:
+        """A copy of the trained agent (networks, targets, optimiser state) to fine-tune."""
+        agent = Agent(self.spec, self.suite.obs_dim, self.suite.act_dim, self.stats)
+        agent.load_state_dict(self.agent.state_dict())
+        return agent
+
+
+def baseline_key(spec: BaselineSpec, dataset_meta: dict, train_tasks, seed: int) -> str:
+    """What made an offline baseline checkpoint: its spec, the dataset's settings, the training
+    tasks and the seed (iteration counts left out: a longer run extends the stage)."""
+    return settings_key("baseline", spec, dataset_meta, [t.name for t in train_tasks], seed)
+
+
+def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
+                         workers: int = 2, seed: int = 0, logger=None, progress: bool = True,
+                         suite_kwargs: dict | None = None, spec: BaselineSpec | None = None) -> BaselineOffline:
+    """Collects (or resumes) and verifies the expert data, then trains (or resumes) the baseline
+    ``spec`` (default: the preset named ``cfg.model``, see
+    :data:`~torchrl_hdt.baselines.specs.BASELINE_PRESETS`) on the training tasks' transitions (see
+    the module docstring)."""
+    spec = get_baseline_preset(cfg.model) if spec is None else spec
+    suite_kwargs = dict(suite_kwargs or {})
+    suite = get_suite(suite_name, **suite_kwargs)
+    collect(suite_name, data_dir, episodes=cfg.episodes_per_task, demos=cfg.demos_per_task,
+            noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
+            suite_kwargs=suite_kwargs)
+    dataset = ExpertDataset(data_dir)
+    dataset.verify(hashes=True)
+    splits = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)
+    train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
+    meta = {k: v for k, v in dataset.meta.items() if k != "task_names"}
+    key = baseline_key(spec, meta, train, seed)
+    directory = Path(run_dir) / "checkpoints" / f"{spec.algorithm}-{key}"
+    stats_path = directory / "stats.json"
+    if not stats_path.is_file():  # from the training tasks only
+        write_json(stats_path, compute_stats(dataset, train))
+    stats = read_json(stats_path, "delete it: it is recomputed from the dataset")
+    agent = Agent(spec, suite.obs_dim, suite.act_dim, stats)
+    buffer = transition_buffer(torch.cat([episode_transitions(dataset.episodes(t).to_tensordict()) for t in train]),
+                               spec.batch_size)
+
+    def step(_: int) -> dict:
+        agent.actor.train()
+        metrics = [agent.update(buffer.sample()) for _ in range(spec.updates_per_iteration)]
+        return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
+
+    torch.manual_seed(seed)
+    Stage(f"offline-{spec.algorithm}", directory, cfg.pretrain_iterations, cfg.checkpoint_interval, logger,
+          progress).run({"agent": agent}, step)
+    return BaselineOffline(suite, dataset, spec, agent, stats, splits, key)
