@@ -21,6 +21,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
+from torchrl_hdt.device import module_device
 from torchrl_hdt.modules.decision_transformer import predict_last_step
 from torchrl_hdt.precision import resolve_autocast
 
@@ -166,7 +167,9 @@ class RolloutContext(TensorDictModuleBase):
     appends them to per-env histories (cleared where ``step_count == 0``), runs ``actor`` on the
     left-padded windows, writes the last step's prediction as ``"action"``, applies
     ``exploration`` (e.g. ε-greedy) if given, and records the action actually taken. All of it is
-    batched over envs: no per-env Python work.
+    batched over envs: no per-env Python work. The histories and the actor live on the actor's
+    device (e.g. a GPU); the envs' tensordicts stay where they are (the CPU): observations are
+    moved in, actions out.
 
     Args:
         actor: a window actor (e.g. :func:`make_dt_actor`) writing ``keys.action_pred``.
@@ -203,6 +206,9 @@ class RolloutContext(TensorDictModuleBase):
         """Forgets every running episode."""
         self._history = None
 
+    def _device(self, default: torch.device) -> torch.device:
+        return module_device(self.actor, default) if isinstance(self.actor, nn.Module) else default
+
     def _histories(self, n: int, device) -> TensorDict:
         h = self._history
         if h is None or h.batch_size[0] != n:
@@ -220,15 +226,17 @@ class RolloutContext(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.keys
         batch = tensordict.batch_size
-        obs = tensordict.get(keys.observation).reshape(-1, self.obs_dim)
+        env_obs = tensordict.get(keys.observation)
+        device = self._device(env_obs.device)
+        obs = env_obs.reshape(-1, self.obs_dim).to(device)
         n = obs.shape[0]
-        t = tensordict.get(keys.step_count).reshape(n)
-        hist = self._histories(n, obs.device)
+        t = tensordict.get(keys.step_count).reshape(n).to(device)
+        hist = self._histories(n, device)
         hist[t == 0] = 0  # new episodes start empty (mask False)
         step = TensorDict({
             keys.observation: obs.float(),
             keys.action: torch.zeros(n, self.act_dim, device=obs.device),
-            keys.return_to_go: tensordict.get(keys.return_to_go).reshape(n, 1).float(),
+            keys.return_to_go: tensordict.get(keys.return_to_go).reshape(n, 1).float().to(device),
             keys.timestep: t.long(),
             keys.mask: torch.ones(n, dtype=torch.bool, device=obs.device),
         }, batch_size=[n])
@@ -238,10 +246,10 @@ class RolloutContext(TensorDictModuleBase):
             with predict_last_step(self.actor):  # the last step's action is the only one read
                 pred = self.actor(_window_td(hist))
         action = pred.get(keys.action_pred)[:, -1].float()
-        tensordict.set(keys.action, action.reshape(*batch, self.act_dim))
+        tensordict.set(keys.action, action.reshape(*batch, self.act_dim).to(env_obs.device))
         if self.exploration is not None:
             tensordict = self.exploration(tensordict)
-        hist[keys.action][:, -1] = tensordict.get(keys.action).reshape(n, self.act_dim)
+        hist[keys.action][:, -1] = tensordict.get(keys.action).reshape(n, self.act_dim).to(device)
         self._history = hist
         return tensordict
 

@@ -25,6 +25,7 @@ from torch import nn
 from torchrl_hdt.collectors.online import (EpsilonGreedy, OnlineEpisodeBuffer, make_collector,
                                            make_rollout_env)
 from torchrl_hdt.data.sampler import demo_batch
+from torchrl_hdt.device import module_device
 from torchrl_hdt.envs.suite import Suite, seed_episodes
 from torchrl_hdt.modules import (PromptTuner, RolloutContext, freeze_all_but_adapters,
                                  inject_adapters, make_dt_actor, make_pdt_actor)
@@ -84,8 +85,8 @@ def prepare_adaptation(spec: HDTSpec, backbone: nn.Module, hypernet: nn.Module |
     """
     if init not in ("hypernet", "random"):
         raise ValueError(f"init must be 'hypernet' or 'random', got {init!r}")
-    demo = demo_without_actions(demo)
     backbone = copy.deepcopy(backbone)
+    demo = demo_without_actions(demo).to(module_device(backbone))  # the models' device
     if spec.finetune == "adapter":
         weights = None
         if init == "hypernet":

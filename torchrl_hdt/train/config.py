@@ -40,6 +40,9 @@ class PipelineConfig:
     grad_clip: float = 0.25
     #: bf16 autocast: True, False or "auto" (on where bf16 is fast: AMX, AVX512-BF16, bf16 GPUs)
     autocast: bool | str = "auto"
+    #: where the models run: "auto" (CUDA when torch sees a GPU), "cpu", "cuda" or "cuda:N"; the
+    #: data and the envs stay on the CPU (see ``torchrl_hdt.device``)
+    device: str = "auto"
     # Algorithm 3: DT pre-training, and Algorithm 1: hypernetwork training
     pretrain_iterations: int = 4000
     hypernet_iterations: int = 4000
@@ -87,6 +90,9 @@ class PipelineConfig:
         if not 0 <= g < n or (self.lfo_train_on == "improving" and g == 0):
             raise ValueError(f"lfo_greedy_episodes={g} must be in [0, {n}) (lfo_episodes_per_iteration), "
                              "and >= 1 for lfo_train_on='improving'")
+        if not isinstance(self.device, str) or not (
+                self.device in ("auto", "cpu") or self.device == "cuda" or self.device.startswith("cuda:")):
+            raise ValueError(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
         if not 0 < self.lfo_top_fraction <= 1:
             raise ValueError(f"lfo_top_fraction must be in (0, 1], got {self.lfo_top_fraction}")
         if not 0 <= self.eps <= 1:

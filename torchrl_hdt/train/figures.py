@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_hdt.device import module_device
 from torchrl_hdt.train.runner import TaskResult
 
 __all__ = ["plot_curves", "plot_per_task", "generated_adapters", "plot_tsne"]
@@ -96,12 +97,13 @@ def generated_adapters(hypernet: torch.nn.Module, demos: dict[str, TensorDictBas
         demos: ``{task name: one demonstration [H]}`` (only observations, returns-to-go and
             timesteps are read).
     """
-    out = {}
+    out, device = {}, module_device(hypernet)
     for name, demo in demos.items():
+        demo = demo.to(device)
         obs = demo["observation"].float()[None]
-        timestep = demo["timestep"][None] if "timestep" in demo.keys() else torch.arange(obs.shape[1])[None]
+        timestep = demo["timestep"][None] if "timestep" in demo.keys() else torch.arange(obs.shape[1], device=device)[None]
         weights = hypernet(obs, demo["return_to_go"].float()[None], timestep)
-        out[name] = torch.cat([w.reshape(-1) for w in weights]).float()
+        out[name] = torch.cat([w.reshape(-1) for w in weights]).float().cpu()
     return out
 
 

@@ -2,7 +2,8 @@
 
 Holds the optimiser (AdamW over exactly the parameters the stage trains: the whole DT, the
 hypernetwork, the adapters ψ or the prompt), a linear warm-up, gradient clipping and optional bf16
-autocast (``"auto"``: where bf16 is fast, see :mod:`torchrl_hdt.precision`). Parameters outside
+autocast (``"auto"``: where bf16 is fast, see :mod:`torchrl_hdt.precision`). Batches come from the
+CPU and are moved to the parameters' device here (:func:`~torchrl_hdt.device.to_device`). Parameters outside
 ``params`` get ``requires_grad=False`` from the caller, so no gradient is computed for them.
 """
 from __future__ import annotations
@@ -12,7 +13,9 @@ from typing import Iterable
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_hdt.device import to_device
 from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.train.distributed import all_reduce_gradients, world
 from torchrl_hdt.precision import resolve_autocast
 
 __all__ = ["Learner"]
@@ -31,7 +34,9 @@ class Learner:
     Examples:
         >>> import torch
         >>> from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
-        >>> from torchrl_hdt.objectives import ActionMSELoss
+        >>> from torchrl_hdt.device import to_device
+from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.train.distributed import all_reduce_gradients, world
         >>> dt = DecisionTransformer(6, 2, embed_dim=32)
         >>> learner = Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), lr=1e-3)
         >>> learner.state_dict().keys()
@@ -54,18 +59,32 @@ class Learner:
 
     def update(self, batch: TensorDictBase) -> float:
         """One step on ``batch``; returns the loss."""
-        device = self.params[0].device.type
-        with torch.autocast(device, torch.bfloat16, enabled=self.autocast):
+        device = self.params[0].device
+        batch = to_device(batch, device)
+        with torch.autocast(device.type, torch.bfloat16, enabled=self.autocast):
             loss = self.loss(batch)["loss"]
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {loss.item()}: check the data and the learning rate")
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        if world()[1] > 1:  # data-parallel: the mean over every rank's valid steps (distributed.py)
+            count = self._count(batch)
+            (loss * count).backward()
+            loss = torch.tensor(all_reduce_gradients(self.params, loss.detach() * count, count))
+        else:
+            loss.backward()
         if self.grad_clip:
             torch.nn.utils.clip_grad_norm_(self.params, self.grad_clip)
         self.optimizer.step()
         self.scheduler.step()
         return float(loss.detach())
+
+    def _count(self, batch: TensorDictBase) -> torch.Tensor:
+        """The number of steps the loss averages over (its mask's, else every step)."""
+        keys = self.loss.tensor_keys
+        mask = batch.get(keys.mask, None)
+        if mask is None:
+            return torch.tensor(float(batch.get(keys.action_target).shape[:-1].numel()))
+        return mask.sum().float().clamp_min(1.0)
 
     def state_dict(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}

@@ -81,6 +81,8 @@ class Stage:
         interval: checkpoint every ``interval`` iterations.
         logger: optional TorchRL logger (``CSVLogger``, ...).
         progress: show a tqdm progress bar.
+        writer: write checkpoints (``False`` on the data-parallel ranks other than 0, which
+            read rank 0's).
 
     Examples:
         >>> import tempfile, torch
@@ -99,12 +101,12 @@ class Stage:
     """
 
     def __init__(self, name: str, directory: str | Path, iterations: int, interval: int = 10,
-                 logger=None, progress: bool = True):
+                 logger=None, progress: bool = True, writer: bool = True):
         if iterations < 0 or interval < 1:
             raise ValueError("iterations must be >= 0 and interval >= 1")
         self.name, self.directory = name, Path(directory)
         self.iterations, self.interval = iterations, interval
-        self.logger, self.progress = logger, progress
+        self.logger, self.progress, self.writer = logger, progress, writer
         self.path = self.directory / f"{name}.pt"
         self.previous = self.directory / f"{name}.prev.pt"
 
@@ -115,6 +117,8 @@ class Stage:
         return ckpt is not None and bool(ckpt["done"])
 
     def _save(self, state: Mapping[str, Any], iteration: int, history: list) -> None:
+        if not self.writer:
+            return
         atomic_save({
             "iteration": iteration,
             "done": iteration >= self.iterations,
@@ -136,7 +140,7 @@ class Stage:
             if not path.exists():
                 continue
             try:
-                ckpt = torch.load(path, weights_only=True)
+                ckpt = torch.load(path, weights_only=True, map_location="cpu")  # loads copy to the device
                 if not isinstance(ckpt, dict) or not CHECKPOINT_KEYS <= ckpt.keys():
                     raise ValueError("not a stage checkpoint")
             except Exception as e:  # whatever a damaged file raises: EOFError, UnpicklingError, ...
@@ -173,8 +177,8 @@ class Stage:
             ``{"iteration", "resumed_from", "history"}``: ``history`` is the list of every
             iteration's metrics (restored from the checkpoint on resume).
         """
-        for stale in self.directory.glob(f".{self.path.name}.tmp*"):  # of an interrupted save
-            stale.unlink()
+        for stale in self.directory.glob(f".{self.path.name}.tmp*") if self.writer else ():
+            stale.unlink()  # of an interrupted save
         start, history = 0, []
         ckpt = self._read()
         if ckpt is not None:
