@@ -23,6 +23,7 @@ from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.lock import lock_directory
+from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.pipeline import (PipelineArgs, adaptation_tasks, arg, parse_args, pipeline_config,
                                         run_main, run_offline, suite_kwargs)
 from torchrl_hdt.train.report import print_table, save_plot, save_results, task_rows
@@ -72,6 +73,8 @@ def main() -> None:
         rows = task_rows(run_adaptation(off, cfg, "meta-lfo", tasks, args.seeds, adapt_dir, init=args.init,
                                         logger=logger))
 
+        if not is_main():  # under torchrun: rank 0 writes the table and the files
+            return
         # 5. the table, results.json and the plot
         meta = {"suite": args.suite, "preset": args.preset, "model": cfg.model, "init": args.init,
                 "seeds": args.seeds, "observation": getattr(off.suite, "observation_note", ""),

@@ -26,7 +26,8 @@ def lock_directory(directory: str | Path, what: str = "directory") -> Iterator[P
 
     The lock file records the holder's PID. The kernel releases the lock when its holder exits,
     kill -9 included, so the lock file of a dead process is simply taken over. A process asking
-    again for a lock it holds (nested use) goes on.
+    again for a lock it holds (nested use) goes on. Under ``torchrun`` rank 0 holds it for its
+    peers (``RANK`` > 0 goes on without it).
 
     Args:
         directory: the directory to lock.
@@ -39,6 +40,9 @@ def lock_directory(directory: str | Path, what: str = "directory") -> Iterator[P
     """
     directory = Path(directory)
     path = directory / LOCK_FILE
+    if int(os.environ.get("RANK", "0")) > 0:  # a torchrun peer: rank 0 holds the lock for the group
+        yield path
+        return
     try:
         directory.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)

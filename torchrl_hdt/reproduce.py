@@ -4,7 +4,8 @@
     python -m torchrl_hdt.reproduce --suite pointmaze --scale small --split validation --set lfo_lr=1e-4
     python -m torchrl_hdt.reproduce --suite pointmaze --summary --json            # stored tables only
 
-For every method (HDT, HDT-Rand, HDT-IA3, PDT, DT; ``--methods``) it trains the offline models
+For every method (HDT, HDT-Rand, HDT-IA3, PDT, DT; ``--methods``, which also takes the ablations and
+the offline-RL baselines BC, TD3+BC, CQL and IQL) it trains the offline models
 once (shared where they agree: see :mod:`torchrl_hdt.train.methods`), evaluates the pre-trained
 model on training tasks (the paper's "Train" column), then adapts it to every task of the reported
 split in meta-IL and meta-LfO (``--settings``), the latter under each named rule (``--rules``:
@@ -34,14 +35,16 @@ from typing import NamedTuple
 
 import torch
 
+from torchrl_hdt.baselines.offline import BaselineOffline, run_baseline_offline
 from torchrl_hdt.envs.suite import Suite, available_suites, get_suite
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.train.adapt import demo_without_actions
 from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
+from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.figures import generated_adapters, plot_curves, plot_per_task, plot_tsne
-from torchrl_hdt.train.methods import ABLATIONS, METHODS, SCALES, get_method
+from torchrl_hdt.train.methods import ABLATIONS, BASELINES, METHODS, SCALES, get_method
 from torchrl_hdt.train.pipeline import run_main, run_offline
 from torchrl_hdt.train.protocol import SPLITS, evenly_spaced, task_splits
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
@@ -62,7 +65,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--observation", default="", choices=("", *OBSERVATIONS),
                    help="PointMaze: goal-observable (default) or goal-hidden; Meta-World is goal-hidden")
     p.add_argument("--methods", nargs="+", default=list(METHODS),
-                   help=f"subset of {', '.join(METHODS)} (default: all), or the ablations {', '.join(ABLATIONS)}")
+                   help=f"subset of {', '.join(METHODS)} (default: all), the ablations {', '.join(ABLATIONS)} "
+                        f"or the offline-RL baselines {', '.join(BASELINES)}")
     p.add_argument("--settings", nargs="+", default=["meta-il", "meta-lfo"], help="meta-il and/or meta-lfo")
     p.add_argument("--rules", nargs="+", default=["reward"], help=f"meta-LfO rules: {', '.join(LFO_RULES)}")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="adaptation seeds (default: 0 1 2)")
@@ -168,8 +172,12 @@ def _compare(args, p: Plan) -> dict:
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
         cfg = base.replace(model=method.model(args.scale), **method.settings)
-        off = run_offline(args.suite, cfg, root, root / "data", args.workers, 0, logger,
-                          train_hypernet=method.init == "hypernet", progress=progress, suite_kwargs=suite_kwargs)
+        if method.kind == "baseline":
+            off = run_baseline_offline(args.suite, cfg, root, root / "data", args.workers, 0, logger, progress=progress,
+                                       suite_kwargs=suite_kwargs)
+        else:
+            off = run_offline(args.suite, cfg, root, root / "data", args.workers, 0, logger,
+                              train_hypernet=method.init == "hypernet", progress=progress, suite_kwargs=suite_kwargs)
         # the Train column: greedy success on tasks this method's offline stages trained on
         train_eval = [t.name for t in evenly_spaced(off.splits["train"], args.train_tasks)] if args.train_tasks else []
         adapt_root = root / "adapt"
@@ -183,11 +191,11 @@ def _compare(args, p: Plan) -> dict:
         if "meta-il" in args.settings:
             shared["meta-il"] = run("meta-il", tasks, args.seeds, il_curve=args.il_curve)
             il_curves[method.label] = shared["meta-il"]
-        counts = count_parameters(off.spec, suite.obs_dim, suite.act_dim)
+        finetuned, percent = _finetuned(off, suite)
         labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
-                      split=args.split, finetuned=counts["finetuned"],
-                      finetuned_percent=round(counts["finetuned_percent"], 3))
-        rules = args.rules if "meta-lfo" in args.settings else [None]
+                      split=args.split, finetuned=finetuned, finetuned_percent=round(percent, 3))
+        online = not isinstance(off, BaselineOffline) or off.spec.online  # BC, TD3+BC: offline only
+        rules = args.rules if "meta-lfo" in args.settings and online else [None]
         spent = list(shared.values())  # every result once, for the adaptation time
         for rule in rules:
             results = dict(shared)
@@ -200,7 +208,8 @@ def _compare(args, p: Plan) -> dict:
                 per_task_tables[label] = per_task(results["meta-lfo"])
                 lfo_curves[label] = results["meta-lfo"]
             raw[label] = {k: [r.to_dict() for r in v] for k, v in results.items()}
-        if tsne is None and off.hypernet is not None and method.init == "hypernet" and method.name == "hdt":
+        if tsne is None and method.name == "hdt" and off.hypernet is not None and method.init == "hypernet" \
+                and is_main():
             demos = {t.name: demo_without_actions(off.dataset.demos(t.name)[0]) for t in suite.tasks}
             path, tsne = plot_tsne(generated_adapters(off.hypernet, demos), split_of, out / "tsne_adapters.png",
                                    f"generated adapters, {name}")
@@ -208,6 +217,8 @@ def _compare(args, p: Plan) -> dict:
         timing[method.label] = round(time.perf_counter() - tic, 1)
         adapt_seconds[method.label] = round(sum(r.wall_s for rs in spent for r in rs), 1)
 
+    if not is_main():  # under torchrun: rank 0 writes the tables and figures
+        return {"rows": rows}
     title = f"{name}, {args.split} tasks, seeds {args.seeds}"
     figures = []
     if lfo_curves:
@@ -243,6 +254,15 @@ def _compare(args, p: Plan) -> dict:
         for fig in figures:
             shutil.copyfile(fig, DOCS / f"{stem}-{Path(fig).name}")
     return result
+
+
+def _finetuned(off, suite: Suite) -> tuple[int, float]:
+    """Fine-tuned parameters and their percentage of the model (a baseline fine-tunes all of its
+    networks)."""
+    if isinstance(off, BaselineOffline):
+        return off.agent.num_parameters, 100.0
+    counts = count_parameters(off.spec, suite.obs_dim, suite.act_dim)
+    return counts["finetuned"], counts["finetuned_percent"]
 
 
 def summary_rows(directory: str | Path = DOCS, suite: str | None = None) -> list[dict]:

@@ -140,6 +140,11 @@ class MultiTaskSampler:
         demo_actions: also return ``("demo", "action")`` (meta-IL); the hypernetwork never reads it.
         device: where the data live and batches are made.
         seed: seed of the sampler's generator (``None``: drawn from torch's global RNG).
+        shard: ``(rank, world_size)`` of data-parallel training: every rank draws the whole
+            batch's indices with the same generator but gathers only its ``M / world_size``
+            windows of every task, so the ranks' shards together are exactly the batch one
+            process would sample (and every rank's generator state is the same: one checkpoint
+            resumes them all). ``M`` must divide evenly.
 
     Examples:
         >>> import tempfile
@@ -157,7 +162,12 @@ class MultiTaskSampler:
 
     def __init__(self, dataset: ExpertDataset, tasks: Sequence[int | str | Task] | None = None,
                  batch_per_task: int = 16, context: int = 20, demo_actions: bool = False,
-                 device: torch.device | str = "cpu", seed: int | None = None):
+                 device: torch.device | str = "cpu", seed: int | None = None,
+                 shard: tuple[int, int] = (0, 1)):
+        rank, world = shard
+        if not 0 <= rank < world or batch_per_task % world:
+            raise ValueError(f"shard {shard}: need 0 <= rank < world_size and batch_per_task "
+                             f"({batch_per_task}) a multiple of world_size")
         self.dataset = dataset
         self.tasks = [dataset.task(t) for t in tasks] if tasks is not None else dataset.tasks("train")
         if not self.tasks:
@@ -177,10 +187,13 @@ class MultiTaskSampler:
         self._task_index = torch.arange(n, device=self.device).repeat_interleave(batch_per_task)
         self._task_id = torch.tensor([t.task_id for t in self.tasks],
                                      device=self.device).repeat_interleave(batch_per_task)
+        share = batch_per_task // world  # this rank's rows of every task's M
+        rows = torch.arange(n * batch_per_task, device=self.device).reshape(n, batch_per_task)
+        self._rows = rows[:, rank * share:(rank + 1) * share].reshape(-1)
 
     @property
     def batch_size(self) -> int:
-        """``n_tasks * M``."""
+        """``n_tasks * M``: the indices drawn per batch (a shard gathers ``len(sample())`` of them)."""
         return len(self._task_index)
 
     def _randint(self, high: int) -> torch.Tensor:
@@ -191,8 +204,9 @@ class MultiTaskSampler:
         length = self._episodes.shape[1]
         episode = self._task_index * self.n_episodes + self._randint(self.n_episodes)
         demo = self._task_index * self.n_demos + self._randint(self.n_demos)
-        return _batch(self._episodes, self._demos, episode, self._randint(length), demo,
-                      self._task_id.clone(), self.context)
+        end, rows = self._randint(length), self._rows
+        return _batch(self._episodes, self._demos, episode[rows], end[rows], demo[rows],
+                      self._task_id[rows], self.context)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(tasks={len(self.tasks)}, batch_per_task={self.batch_per_task}, "

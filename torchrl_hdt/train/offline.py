@@ -1,6 +1,7 @@
 """The offline loop shared by DT pre-training (Algorithm 3) and hypernetwork training (Algorithm 1):
 ``updates_per_iteration`` updates per iteration on :class:`~torchrl_hdt.data.MultiTaskSampler`
-batches, run by the resumable :class:`~torchrl_hdt.train.stage.Stage`."""
+batches, run by the resumable :class:`~torchrl_hdt.train.stage.Stage`; data-parallel under
+``torchrun`` (:mod:`torchrl_hdt.train.distributed`)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -13,6 +14,7 @@ from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.data.sampler import MultiTaskSampler
 from torchrl_hdt.objectives import ActionMSELoss
 from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.distributed import barrier, broadcast_module, world
 from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.stage import GeneratorState, Stage
 
@@ -43,8 +45,13 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     for p in actor.parameters():
         p.requires_grad_(id(p) in trained_ids)
     params = [p for m in trained for p in m.parameters()]
+    rank, world_size = world()
+    if cfg.batch_per_task % world_size:
+        raise ValueError(f"batch_per_task={cfg.batch_per_task} must be a multiple of the {world_size} "
+                         "data-parallel processes")
+    broadcast_module(actor)  # a fresh model starts alike on every rank
     sampler = MultiTaskSampler(dataset, tasks, batch_per_task=cfg.batch_per_task, context=cfg.context,
-                               seed=seed)
+                               seed=seed, shard=(rank, world_size))
     learner = Learner(ActionMSELoss(actor), params, lr=cfg.lr, weight_decay=cfg.weight_decay,
                       warmup_steps=cfg.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     state = {f"module{i}": m for i, m in enumerate(trained)}
@@ -56,5 +63,9 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
         return {"loss": sum(losses) / len(losses), "lr": learner.scheduler.get_last_lr()[0]}
 
     torch.manual_seed(seed)
-    stage = Stage(name, directory, iterations, cfg.checkpoint_interval, logger, progress)
-    return stage.run(state, step)
+    main = rank == 0  # writes the checkpoints and logs; every rank reads them on resume
+    stage = Stage(name, directory, iterations, cfg.checkpoint_interval, logger if main else None,
+                  progress and main, writer=main)
+    result = stage.run(state, step)
+    barrier()  # the final checkpoint is written before any rank goes on
+    return result

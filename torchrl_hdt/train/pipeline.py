@@ -17,10 +17,12 @@ from torch import nn
 
 from torchrl_hdt.data.collect import collect
 from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, read_json, write_json
+from torchrl_hdt.device import resolve_device
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.presets import build_model, get_preset
 from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
+from torchrl_hdt.train.distributed import barrier, init_distributed, is_main, local_device
 from torchrl_hdt.train.hypernet import train_hypernetwork
 from torchrl_hdt.train.offline import set_normalization
 from torchrl_hdt.train.pretrain import pretrain_dt
@@ -178,21 +180,29 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     online episodes alike."""
     suite_kwargs = dict(suite_kwargs or {})
     suite = get_suite(suite_name, **suite_kwargs)
-    collect(suite_name, data_dir, episodes=cfg.episodes_per_task, demos=cfg.demos_per_task,
-            noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
-            suite_kwargs=suite_kwargs)
+    device = local_device(resolve_device(cfg.device))  # an absent GPU is refused before any work
+    init_distributed(device)  # under torchrun: data-parallel offline stages (distributed.py)
+    if is_main():
+        collect(suite_name, data_dir, episodes=cfg.episodes_per_task, demos=cfg.demos_per_task,
+                noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
+                suite_kwargs=suite_kwargs)
+    barrier()
     dataset = ExpertDataset(data_dir)
-    dataset.verify(hashes=True)  # every byte trained on or adapted from is the one collected
+    dataset.verify(hashes=is_main())  # every byte trained on or adapted from is the one collected
     splits = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
     spec = get_preset(cfg.model)
     backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)
+    backbone.to(device)
+    if hypernet is not None:
+        hypernet.to(device)
     meta = {k: v for k, v in dataset.meta.items() if k != "task_names"}
     pretrain_key, hypernet_key = offline_keys(cfg, spec, meta, train, seed)
     ckpt = Path(run_dir) / "checkpoints"
     stats_path = ckpt / f"pretrain-{pretrain_key}" / "stats.json"
-    if not stats_path.is_file():  # normalisation from the training tasks only (not the validation ones)
+    if is_main() and not stats_path.is_file():  # normalisation from the training tasks only
         write_json(stats_path, compute_stats(dataset, train))
+    barrier()
     set_normalization(dataset, backbone, hypernet,
                       stats=read_json(stats_path, "delete it: it is recomputed from the dataset"))
     pretrain_dt(spec, backbone, dataset, cfg, ckpt / f"pretrain-{pretrain_key}", seed=seed, logger=logger,

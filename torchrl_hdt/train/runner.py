@@ -28,15 +28,18 @@ import logging
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 
+from torchrl_hdt.baselines.adapt import BaselineAdaptation
+from torchrl_hdt.baselines.offline import BaselineOffline
 from torchrl_hdt.collectors.online import make_rollout_env
 from torchrl_hdt.data.dataset import read_json, write_json
-from torchrl_hdt.envs.suite import Task
-from torchrl_hdt.train.adapt import demo_without_actions, meta_il, meta_lfo, prepare_adaptation
+from torchrl_hdt.envs.suite import Suite, Task
+from torchrl_hdt.train.adapt import Adaptation, demo_without_actions, meta_il, meta_lfo, prepare_adaptation
 from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.distributed import barrier, world
 from torchrl_hdt.train.evaluate import evaluate, first_success
 from torchrl_hdt.train.pipeline import Offline
 from torchrl_hdt.train.protocol import episode_seeds, settings_key
@@ -91,6 +94,37 @@ def _check(setting: str, init: str, seeds: Sequence[int]) -> None:
         raise ValueError(f"seeds must be distinct non-negative integers, got {list(seeds)}")
 
 
+class DTAdaptation:
+    """A DT-based method's adaptation of one (task, seed) in the calls :func:`run_adaptation` makes
+    (``evaluate``, ``meta_il``, ``meta_lfo``; the offline-RL baselines make the same ones:
+    :class:`~torchrl_hdt.baselines.adapt.BaselineAdaptation`)."""
+
+    def __init__(self, adaptation: Adaptation, suite: Suite, cfg: PipelineConfig):
+        self.adaptation, self.suite, self.cfg = adaptation, suite, cfg
+
+    def evaluate(self, task: Task, target_return: float, env, seeds: Sequence[int]) -> dict:
+        return evaluate(self.suite, task, self.adaptation.actor, target_return, context=self.cfg.context, env=env,
+                        autocast=self.cfg.autocast, seeds=seeds)
+
+    def meta_il(self, *args, **kwargs) -> dict:
+        return meta_il(self.adaptation, *args, **kwargs)
+
+    def meta_lfo(self, *args, **kwargs) -> dict:
+        return meta_lfo(self.adaptation, *args, **kwargs)
+
+
+def _preparer(offline: Offline | BaselineOffline, cfg: PipelineConfig, setting: str, init: str) -> Callable:
+    """``prepare(demo without actions) -> adaptation`` of the method that made ``offline``: the
+    adapters, prompt or DT :func:`~torchrl_hdt.train.adapt.prepare_adaptation` fine-tunes, or a
+    copy of an offline-RL baseline's agent."""
+    if isinstance(offline, BaselineOffline):
+        if setting == "meta-lfo" and not offline.spec.online:
+            raise ValueError(f"{offline.spec.algorithm} has no meta-LfO: the paper's appendix runs it offline only")
+        return lambda demo: BaselineAdaptation(offline.new_agent(), offline.suite)
+    return lambda demo: DTAdaptation(prepare_adaptation(offline.spec, offline.backbone, offline.hypernet, demo,
+                                                        init=init), offline.suite, cfg)
+
+
 def _read_result(path: Path, setting: str) -> TaskResult:
     remedy = f"delete it to redo that (task, seed) of {setting} only: rm {path}"
     result = read_json(path, remedy)
@@ -100,13 +134,14 @@ def _read_result(path: Path, setting: str) -> TaskResult:
         raise ValueError(f"{path} is damaged (fields {sorted(result)}); {remedy}") from None
 
 
-def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: Sequence[str | Task],
+def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, setting: str, tasks: Sequence[str | Task],
                    seeds: Sequence[int], out_dir: str | Path, init: str = "hypernet", logger=None,
                    progress: bool = True, il_curve: Sequence[int] = ()) -> list[TaskResult]:
     """Adapts ``offline``'s model to every task and seed (see the module docstring).
 
     Args:
-        offline: from :func:`~torchrl_hdt.train.pipeline.run_offline`.
+        offline: from :func:`~torchrl_hdt.train.pipeline.run_offline` (or, for the offline-RL
+            baselines, :func:`~torchrl_hdt.baselines.offline.run_baseline_offline`).
         cfg: the pipeline settings (``il_*``, ``lfo_*``, ``eps``, ``eval_episodes``).
         setting: ``"no-ft"``, ``"meta-il"`` or ``"meta-lfo"``.
         tasks: task names (any split; the caller decides which split it reports).
@@ -120,25 +155,33 @@ def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: S
         one :class:`TaskResult` per (task, seed), task-major.
     """
     _check(setting, init, seeds)
+    prepare = _preparer(offline, cfg, setting, init)
     suite, out_dir = offline.suite, Path(out_dir)
     tasks = [suite.task(t) for t in tasks]
     if len({t.name for t in tasks}) != len(tasks):
         raise ValueError(f"tasks repeat: {[t.name for t in tasks]}")
     if setting == "meta-il" and any(not 0 < k < cfg.il_iterations for k in il_curve):
         raise ValueError(f"il_curve points must be in (0, {cfg.il_iterations}), got {list(il_curve)}")
-    results = []
+    rank, world_size = world()  # under torchrun the ranks share the (task, seed) pairs
+    if world_size > 1:
+        logger, progress = (logger, progress) if rank == 0 else (None, False)
+    results, index = [], -1
     for task in tasks:
         demo = offline.dataset.demos(task.name)[0]
         lfo_demo = demo_without_actions(demo)  # checks the demo: keys, finite values
         target = float(lfo_demo["return_to_go"][0])  # condition on the demonstration's return
         for seed in seeds:
+            index += 1
             path = out_dir / task.name / f"seed{seed}" / "result.json"
             if path.is_file():
                 results.append(_read_result(path, setting))
                 continue
+            if index % world_size != rank:
+                results.append(path)  # another rank's: read once every rank is done
+                continue
             tic = time.perf_counter()
             torch.manual_seed(episode_seeds(seed, task.task_id, "eval-before", 0, 1)[0])  # HDT-Rand's init
-            adaptation = prepare_adaptation(offline.spec, offline.backbone, offline.hypernet, lfo_demo, init=init)
+            adaptation = prepare(lfo_demo)
             n_eval, n_lfo = cfg.eval_episodes, cfg.lfo_episodes_per_iteration
             eval_env = make_rollout_env(suite, task, n_eval, target)
             lfo_env = None
@@ -146,9 +189,8 @@ def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: S
                 lfo_env = eval_env if n_lfo == n_eval else make_rollout_env(suite, task, n_lfo, target)
 
             def greedy(stage: str, iteration: int = 0) -> dict:
-                return evaluate(suite, task, adaptation.actor, target, context=cfg.context, env=eval_env,
-                                autocast=cfg.autocast,
-                                seeds=episode_seeds(seed, task.task_id, stage, iteration, n_eval))
+                return adaptation.evaluate(task, target, eval_env, episode_seeds(seed, task.task_id, stage, iteration,
+                                                                                 n_eval))
 
             try:
                 before, curve, first = greedy("eval-before"), [], None
@@ -160,15 +202,15 @@ def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: S
                         for stale in (f"{name}.pt", f"{name}.prev.pt"):
                             (path.parent / stale).unlink(missing_ok=True)
                     for i, k in enumerate(il_curve):  # the stage extends: k updates, then more
-                        meta_il(adaptation, demo, cfg.replace(il_iterations=k), path.parent, seed, logger,
-                                progress, name)
+                        adaptation.meta_il(demo, cfg.replace(il_iterations=k), path.parent, seed, logger,
+                                           progress, name)
                         curve.append((k, greedy("eval-curve", i)["success_rate"]))
-                    meta_il(adaptation, demo, cfg, path.parent, seed, logger, progress, name)
+                    adaptation.meta_il(demo, cfg, path.parent, seed, logger, progress, name)
                     after = greedy("eval-after")
                     curve = [(0, before["success_rate"]), *curve, (cfg.il_iterations, after["success_rate"])]
                 else:
-                    lfo = meta_lfo(adaptation, suite, task, lfo_demo, cfg, path.parent, seed=seed, logger=logger,
-                                   progress=progress, name=f"meta_lfo-{task.name}-seed{seed}", env=lfo_env)
+                    lfo = adaptation.meta_lfo(suite, task, lfo_demo, cfg, path.parent, seed=seed, logger=logger,
+                                              progress=progress, name=f"meta_lfo-{task.name}-seed{seed}", env=lfo_env)
                     after = greedy("eval-after")
                     history = lfo["history"]
                     first = first_success([h["success"] or [] for h in history])
@@ -187,4 +229,5 @@ def run_adaptation(offline: Offline, cfg: PipelineConfig, setting: str, tasks: S
             results.append(result)
             log.info("%s %s seed %d: success %.2f -> %.2f (%.0f s)", setting, task.name, seed,
                      result.before, result.after, result.wall_s)
-    return results
+    barrier()
+    return [_read_result(r, setting) if isinstance(r, Path) else r for r in results]
