@@ -31,7 +31,8 @@ from benchmarks.common import DEFAULT_THREADS, machine_info, set_threads  # noqa
 #: runner name -> module; the order they run in
 BENCHMARKS = {"train_step": "benchmarks.train_step", "mfu": "benchmarks.mfu",
               "finetune": "benchmarks.finetune", "rollout": "benchmarks.rollout",
-              "collection": "benchmarks.collection", "levers": "benchmarks.levers"}
+              "collection": "benchmarks.collection", "levers": "benchmarks.levers",
+              "ddp": "benchmarks.ddp"}
 #: fields every benchmark's JSON carries besides its own
 COMMON_FIELDS = ("seconds", "checks")
 

@@ -109,8 +109,10 @@ def make_step(model, loss_fn: Callable, batch: dict, bf16: bool, fused: bool = F
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=lr, fused=True) if fused else torch.optim.AdamW(params, lr=lr)
 
+    device = params[0].device.type
+
     def forward(batch):
-        with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+        with torch.autocast(device, torch.bfloat16, enabled=bf16):
             return loss_fn(model, batch)
 
     if compile:

@@ -68,8 +68,8 @@ def test_smoke_figures_are_finite_and_checks_consistent(smoke):
                 assert c["value"] > 0, (name, c)
             expected = c["value"] >= c["target"] if c["op"] == ">=" else c["value"] <= c["target"]
             assert c["pass"] == expected, (name, c)
-    # train_step 2 sizes x 2 peers + loss, mfu, finetune 2, rollout 2 suites, collection 1 suite
-    assert n_checks == 5 + 1 + 2 + 2 + 1
+    # train_step 2 sizes x 2 peers + loss, mfu, finetune 2, rollout 2 suites, collection 1 suite, ddp 2
+    assert n_checks == 5 + 1 + 2 + 2 + 1 + 2
     assert smoke["all_pass"] == all(c["pass"] for r in smoke["benchmarks"].values()
                                     for c in r["checks"] if not c["skipped"])
 
@@ -133,3 +133,15 @@ def test_check_ops():
     assert check("m", 0.5, 0.7, "<=")["pass"] and not check("m", 0.8, 0.7, "<=")["pass"]
     skipped = check("m", None, 2.0, skipped="no bf16")
     assert skipped["pass"] is None and "skipped: no bf16" in runner.table({"x": {"checks": [skipped]}})
+
+
+def test_gpu_check_code_path_runs_tiny_on_the_cpu():
+    """The GPU check's every step (matmul peak, both training steps, MFU, real pre-training) on
+    tiny sizes; its numbers mean nothing here, its code must run where a GPU is lent."""
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.gpu_check", "--smoke", "--device", "cpu"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)
+    assert out["train_step"]["ours_step_s"] > 0 and out["mfu"] > 0
+    assert out["pretraining"]["updates"] == 10 and math.isfinite(out["pretraining"]["loss_last"])
+    assert {c["metric"] for c in out["checks"]} == {"paper: ours / DTActor windows/s", "MFU (of the bf16 matmul rate)"}

@@ -1,0 +1,95 @@
+"""Benchmark: data-parallel update throughput, ``torchrun`` with 2 CPU processes (gloo) against one.
+
+One update = :class:`~torchrl_hdt.train.learner.Learner.update` (forward, action-MSE loss with the
+padding mask, backward, the gradients' all-reduce, clipping, AdamW) of the paper-size DT (512, 4,
+8; Meta-World sizes, K = 20) on a global batch of 64 windows: one process takes all 64, each of
+2 data-parallel processes 32 (:mod:`torchrl_hdt.train.distributed`). Every process runs 1
+intra-op thread, so the ratio measures the scaling of the data-parallel path; the single process
+with 2 threads (the whole 2-core machine for one process) is reported beside it.
+
+Contenders are launched round-robin (one launch each per round, the order rotated every round):
+``single_1t`` and ``single_2t`` as one process, ``ddp_2x1t`` through ``torch.distributed.run``.
+Each launch times ``updates`` updates after 2 warm-up updates; its rate is global windows per
+second. Run it alone on the machine: any other load breaks the comparison.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+from benchmarks.common import check, median, ratio
+
+NAME = "ddp"
+FIELDS = ("size", "updates", "windows_per_s", "ddp_vs_single_1t", "ddp_vs_single_2t", "checks")
+SIZES = {"paper": dict(embed_dim=512, n_layers=4, n_heads=8, batch=64),
+         "smoke": dict(embed_dim=32, n_layers=1, n_heads=1, batch=8)}
+
+
+def worker(size: str, updates: int, threads: int) -> None:
+    """One process of a launch: prints ``{"seconds": ...}`` (rank 0)."""
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
+    from torchrl_hdt.objectives import ActionMSELoss
+    from torchrl_hdt.train.distributed import init_distributed, is_main, world
+    from torchrl_hdt.train.learner import Learner
+
+    torch.set_num_threads(threads)
+    rank, n = init_distributed(torch.device("cpu"))
+    s = SIZES[size]
+    torch.manual_seed(0)
+    dt = DecisionTransformer(39, 4, s["embed_dim"], s["n_layers"], s["n_heads"], context=20)
+    learner = Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), lr=1e-4)
+    b, k = s["batch"] // n, 20
+    g = torch.Generator().manual_seed(rank)
+    ends = torch.randint(0, 200, (b,), generator=g)
+    mask = torch.arange(k)[None] > (k - 2 - ends[:, None])  # left padding where the episode starts late
+    batch = TensorDict(observation=torch.randn(b, k, 39, generator=g), action=torch.rand(b, k, 4, generator=g) * 2 - 1,
+                       return_to_go=torch.rand(b, k, 1, generator=g), timestep=(ends[:, None] - k + 1 + torch.arange(k)).clamp_min(0),
+                       mask=mask, batch_size=[b])
+    for _ in range(2):
+        learner.update(batch)
+    if n > 1:
+        torch.distributed.barrier()
+    tic = time.perf_counter()
+    for _ in range(updates):
+        learner.update(batch)
+    seconds = time.perf_counter() - tic
+    if is_main():
+        print(json.dumps({"seconds": seconds, "world": world()[1]}))
+
+
+def _launch(size: str, updates: int, procs: int, threads: int) -> float:
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads))
+    cmd = [sys.executable, "-m", "benchmarks.ddp", size, str(updates), str(threads)]
+    if procs > 1:
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(procs),
+               "-m", "benchmarks.ddp", size, str(updates), str(threads)]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])["seconds"]
+
+
+def run(smoke: bool = False, repeats: int | None = None) -> dict:
+    size, updates = ("smoke", 2) if smoke else ("paper", 20)
+    repeats = repeats or (1 if smoke else 3)
+    launches = {"single_1t": (1, 1), "single_2t": (1, 2), "ddp_2x1t": (2, 1)}
+    times = {name: [] for name in launches}
+    names = list(launches)
+    for r in range(repeats):
+        for name in names[r % 3:] + names[:r % 3]:
+            times[name].append(_launch(size, updates, *launches[name]))
+    batch = SIZES[size]["batch"]
+    rate = {name: batch * updates / median(t) for name, t in times.items()}
+    vs_1t, vs_2t = ratio(times["single_1t"], times["ddp_2x1t"]), ratio(times["single_2t"], times["ddp_2x1t"])
+    return {"size": size, "updates": updates, "windows_per_s": rate, "ddp_vs_single_1t": vs_1t,
+            "ddp_vs_single_2t": vs_2t,
+            "checks": [check("paper: 2 procs / 1 proc (1 thread each) windows/s", vs_1t, 1.6),
+                       check("paper: 2 procs x 1 thread / 1 proc x 2 threads", vs_2t, 1.0)]}
+
+
+if __name__ == "__main__":
+    worker(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))
