@@ -305,3 +305,24 @@ def test_hdt_actor_names_the_bad_demo_entry(change, match):
     actor(td.clone())  # the well-formed input runs
     with pytest.raises(ValueError, match=match):
         actor(change(td))
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda td: td.exclude("return_to_go"), "the window has no 'return_to_go'"),
+    (lambda td: td.exclude("observation"), "the window has no 'observation'"),
+    (lambda td: td.exclude("timestep"), "the window has no 'timestep'"),
+    (lambda td: td.set("return_to_go", td["return_to_go"][:, 1:]), "'return_to_go' has shape \\[4, 19, 1\\], expected \\[4, 20, 1\\]"),
+    (lambda td: td.set("return_to_go", td["return_to_go"][..., 0]), "'return_to_go' has shape \\[4, 20\\], expected \\[4, 20, 1\\]"),
+    (lambda td: td.set("timestep", td["timestep"][:, 1:]), "'timestep' has shape \\[4, 19\\]"),
+    (lambda td: td.set("mask", td["mask"][:, 1:]), "'mask' has shape \\[4, 19\\]"),
+    (lambda td: td.set("action", td["action"][:, 1:]), "'action' has shape \\[4, 19, 2\\]")])
+def test_dt_actor_names_the_bad_window_entry(change, match):
+    from conftest import make_window
+
+    from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
+
+    actor = make_dt_actor(DecisionTransformer(obs_dim=6, act_dim=2, embed_dim=32, n_layers=1))
+    td = make_window()
+    actor(td.clone())  # the well-formed input runs
+    with pytest.raises(ValueError, match=match):
+        actor(change(td))

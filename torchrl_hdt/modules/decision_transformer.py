@@ -187,6 +187,7 @@ class DecisionTransformer(nn.Module):
                 adapter: Mapping[str, torch.Tensor] | None = None,
                 ia3: Mapping[str, torch.Tensor] | None = None,
                 prompt: Mapping[str, torch.Tensor] | None = None) -> torch.Tensor:
+        _check_window(observation, action, return_to_go, timestep, mask)
         if observation.shape[-1] != self.obs_dim:
             raise ValueError(f"observation has size {observation.shape[-1]} in its last dim, "
                              f"this DT was built for obs_dim={self.obs_dim}")
@@ -463,3 +464,26 @@ def _init_weights(module: nn.Module) -> None:
         nn.init.normal_(module.weight, std=0.02)
         if isinstance(module, nn.Linear) and module.bias is not None:
             nn.init.zeros_(module.bias)
+
+
+def _check_window(observation, action, return_to_go, timestep, mask) -> None:
+    """Every window entry present and agreeing in ``[*B, K]``, or one error naming the entry."""
+    entries = {"observation": (observation, 1), "action": (action, 1), "return_to_go": (return_to_go, 1),
+               "timestep": (timestep, 0), "mask": (mask, 0)}
+    for key, (value, _) in entries.items():
+        if value is None and key != "mask":
+            raise ValueError(f"the window has no {key!r}: a DT window needs 'observation' [*B, K, obs_dim], "
+                             "'action' [*B, K, act_dim], 'return_to_go' [*B, K, 1], 'timestep' [*B, K] "
+                             "(and optionally 'mask' [*B, K])")
+    if observation.dim() < 2:
+        raise ValueError(f"observation must be [*B, K, obs_dim], got shape {list(observation.shape)}")
+    lead = observation.shape[:-1]
+    for key, (value, event_dims) in entries.items():
+        if value is None:
+            continue
+        shape = value.shape[:value.dim() - event_dims] if event_dims else value.shape
+        if shape != lead or (key == "return_to_go" and value.shape[-1] != 1):
+            expected = list(lead) + ([{"action": "act_dim", "return_to_go": 1}.get(key, "obs_dim")]
+                                     if event_dims else [])
+            raise ValueError(f"window entry {key!r} has shape {list(value.shape)}, expected {expected} "
+                             f"(observation is {list(observation.shape)})")
