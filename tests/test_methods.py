@@ -28,7 +28,7 @@ def test_methods_share_pretraining_unless_the_backbone_differs():
     assert keys("hdt")[1] != keys("hdt-ia3")[1] != keys("hdt-hidden-4")[1]  # own hypernetworks
     assert get_method("hdt-rand").init == "random"
     with pytest.raises(ValueError, match="unknown method"):
-        get_method("bc")
+        get_method("sac")
     with pytest.raises(ValueError, match="unknown scale"):
         get_method("hdt").model("huge")
 
@@ -42,3 +42,15 @@ def test_the_few_training_tasks_ablation_pretrains_on_ten():
     spec = get_preset(cfg.model)
     assert offline_keys(cfg, spec, {}, few, 0)[0] != offline_keys(cfg, spec, {}, full, 0)[0]
     assert get_method("hdt").settings == {}
+
+
+def test_the_offline_rl_baselines_are_methods_of_their_own_kind():
+    from torchrl_hdt.baselines.specs import BASELINE_PRESETS
+    from torchrl_hdt.train.methods import BASELINES, Method
+
+    assert [m.label for m in BASELINES.values()] == ["BC", "TD3+BC", "CQL", "IQL"]
+    assert all(m.kind == "baseline" and m.model(s) in BASELINE_PRESETS for m in BASELINES.values() for s in SCALES)
+    assert not set(BASELINES) & set(METHODS)  # not run by default
+    assert all(m.kind == "dt" for m in (*METHODS.values(), *ABLATIONS.values()))
+    with pytest.raises(ValueError, match="kind must be one of"):
+        Method("x", "X", {"small": "bc"}, kind="rl")

@@ -72,7 +72,7 @@ def test_summary_reads_stored_rows(run, tmp_path):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--methods", "hdt", "bc"], "unknown method 'bc'"), (["--rules", "best"], "unknown meta-LfO rule"),
+    (["--methods", "hdt", "sac"], "unknown method 'sac'"), (["--rules", "best"], "unknown meta-LfO rule"),
     (["--suite", "nope"], "unknown suite"), (["--tasks", "s3_3-g1_1"], "are not test tasks"),
     (["--seeds", "0", "0"], "repeats"), (["--set", "lfo_train_on=best"], "lfo_train_on")])
 def test_bad_options_fail_at_once(tmp_path, extra, message):

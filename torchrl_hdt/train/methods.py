@@ -5,9 +5,16 @@ so their rows compare like with like; HDT and HDT-Rand share one model, and ever
 shares one pre-trained DT (same backbone spec and settings: the offline checkpoints are keyed by
 what made them, see :func:`~torchrl_hdt.train.pipeline.offline_keys`).
 
+The offline-RL baselines of the paper's appendix (BC, TD3+BC, CQL, IQL: :data:`BASELINES`, not
+run by default) are methods of another ``kind``: their offline stage and adaptation are
+:mod:`torchrl_hdt.baselines`' (one preset per algorithm at every scale, d3rlpy's defaults; the
+scale's pipeline preset sets how long they train and the online budget).
+
 Examples:
     >>> get_method("hdt-rand").model("small"), get_method("hdt-rand").init
     ('hdt-small', 'random')
+    >>> get_method("iql").kind, get_method("iql").model("small")
+    ('baseline', 'iql')
     >>> get_method("pdt").model("paper")
     'pdt'
 """
@@ -15,10 +22,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["Method", "METHODS", "ABLATIONS", "SCALES", "get_method"]
+__all__ = ["Method", "METHODS", "ABLATIONS", "BASELINES", "KINDS", "SCALES", "get_method"]
 
 #: reproduction scales: the pipeline preset of the same name, and the model size column below
 SCALES = ("tiny", "small", "paper")
+#: how a method is trained and adapted: "dt" (a DT-based model: torchrl_hdt.train.pipeline.run_offline
+#: and torchrl_hdt.train.adapt) or "baseline" (an offline-RL agent: torchrl_hdt.baselines)
+KINDS = ("dt", "baseline")
 
 
 @dataclass(frozen=True)
@@ -28,10 +38,13 @@ class Method:
     Args:
         name: registry name (``--methods``).
         label: the row label of the tables.
-        models: model preset per scale size (``"small"`` serves ``tiny`` too).
+        models: model preset per scale size (``"small"`` serves ``tiny`` too): a
+            :data:`~torchrl_hdt.presets.PRESETS` name, or for baselines a
+            :data:`~torchrl_hdt.baselines.specs.BASELINE_PRESETS` one.
         init: adapter initialisation, ``"hypernet"`` or ``"random"``.
         settings: pipeline settings this row changes (``PipelineConfig`` fields), e.g. the
             ablation that pre-trains on 10 training tasks.
+        kind: one of :data:`KINDS`.
     """
 
     name: str
@@ -39,6 +52,11 @@ class Method:
     models: dict = field(hash=False)
     init: str = "hypernet"
     settings: dict = field(default_factory=dict, hash=False)
+    kind: str = "dt"
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
 
     def model(self, scale: str) -> str:
         if scale not in SCALES:
@@ -65,8 +83,14 @@ ABLATIONS: dict[str, Method] = {m.name: m for m in (
 )}
 
 
+#: the offline-RL baselines of the paper's appendix (``--methods bc td3bc cql iql``)
+BASELINES: dict[str, Method] = {m.name: m for m in (
+    Method(name, label, {"small": name, "paper": name}, kind="baseline")
+    for name, label in (("bc", "BC"), ("td3bc", "TD3+BC"), ("cql", "CQL"), ("iql", "IQL")))}
+
+
 def get_method(name: str) -> Method:
-    known = METHODS | ABLATIONS
+    known = METHODS | ABLATIONS | BASELINES
     if name not in known:
         raise ValueError(f"unknown method {name!r}; available: {', '.join(known)}")
     return known[name]

@@ -1,0 +1,46 @@
+"""The baselines through the reproduction command (tiny): a row each, meta-LfO only where the
+paper's appendix runs it, all parameters fine-tuned, a rerun trains nothing."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+ARGS = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--tasks", "s3_2-g1_1", "--seeds", "0",
+        "--train-tasks", "1", "--methods", "bc", "iql", "--set", "pretrain_iterations=1", "--quiet"]
+
+
+def reproduce(run_dir):
+    return subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--run-dir", str(run_dir), *ARGS],
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("reproduce")
+    return run_dir, reproduce(run_dir)
+
+
+def test_a_row_per_baseline(run):
+    run_dir, proc = run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json").read_text())
+    rows = {r["method"]: r for r in result["rows"]}
+    assert set(rows) == {"BC", "IQL"}
+    assert rows["BC"]["meta_lfo"] is None and rows["BC"]["rule"] is None  # offline only, as the appendix
+    assert 0 <= rows["IQL"]["meta_lfo"] <= 1 and rows["IQL"]["rule"] == "reward"
+    for r in rows.values():
+        assert 0 <= r["train"] <= 1 and 0 <= r["no_ft"] <= 1 and 0 <= r["meta_il"] <= 1
+        assert r["finetuned_percent"] == 100.0
+    assert rows["BC"]["finetuned"] < rows["IQL"]["finetuned"]  # BC has no critics
+    table = (run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "table.md").read_text()
+    assert "| BC | - |" in table and "| IQL | reward |" in table
+
+
+def test_rerun_trains_nothing(run):
+    run_dir, first = run
+    out = run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json"
+    rows = json.loads(out.read_text())["rows"]
+    again = reproduce(run_dir)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "iterations in" not in again.stderr and json.loads(out.read_text())["rows"] == rows
