@@ -41,11 +41,11 @@ def main() -> None:
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
-    torch.set_num_threads(args.threads)
 
     # configuration, checked before any work starts
     run_dir = Path(args.run_dir)
     cfg = pipeline_config(args)
+    torch.set_num_threads(args.threads)
     kwargs = suite_kwargs(args)
     tasks = adaptation_tasks(get_suite(args.suite, **kwargs), cfg, args.tasks)
     with lock_directory(run_dir, "run directory"):  # one process per run directory

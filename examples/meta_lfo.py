@@ -48,11 +48,11 @@ def main() -> None:
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
-    torch.set_num_threads(args.threads)
 
     # configuration, checked before any work starts
     run_dir = Path(args.run_dir)
     cfg = pipeline_config(args)
+    torch.set_num_threads(args.threads)
     if args.budget:
         if args.budget < 0 or args.budget % cfg.lfo_episodes_per_iteration:
             raise ValueError(f"--budget must be a positive multiple of {cfg.lfo_episodes_per_iteration} "

@@ -326,3 +326,15 @@ def test_dt_actor_names_the_bad_window_entry(change, match):
     actor(td.clone())  # the well-formed input runs
     with pytest.raises(ValueError, match=match):
         actor(change(td))
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--model", "nope"], "unknown (model )?preset 'nope'"), (["--set", "model=nope"], "unknown (model )?preset 'nope'"),
+    (["--init", "nope"], "--init must be hypernet"), (["--seeds", "-1"], "--seeds must be distinct and >= 0"),
+    (["--seeds", "1", "1"], "--seeds must be distinct"), (["--threads", "0"], "--threads must be >= 1"),
+    (["--workers", "0"], "--workers must be >= 1"), (["--episode-steps", "-5"], "--episode-steps must be >= 0")])
+def test_example_options_are_refused_before_any_work(argv, match):
+    from torchrl_hdt.train.pipeline import PipelineArgs, parse_args, pipeline_config
+
+    with pytest.raises(ValueError, match=match):
+        pipeline_config(parse_args(PipelineArgs, argv))

@@ -91,11 +91,23 @@ def run_main(main: Callable[[], None]) -> None:
 
 
 def pipeline_config(args) -> PipelineConfig:
-    """The examples' configuration: the ``--preset``, its ``--model`` replaced, then ``--set``."""
+    """The examples' configuration: the ``--preset``, its ``--model`` replaced, then ``--set``;
+    the examples' other options are checked here too, before any work starts."""
+    if args.init not in ("hypernet", "random"):
+        raise ValueError(f"--init must be hypernet (HDT) or random (HDT-Rand), got {args.init!r}")
+    if any(s < 0 for s in args.seeds) or len(set(args.seeds)) != len(args.seeds):
+        raise ValueError(f"--seeds must be distinct and >= 0, got {args.seeds}")
+    for name in ("threads", "workers"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.seed < 0 or args.episode_steps < 0:
+        raise ValueError(f"--seed and --episode-steps must be >= 0, got {args.seed} and {args.episode_steps}")
     cfg = get_pipeline_preset(args.preset)
     if args.model:
         cfg = cfg.replace(model=args.model)
-    return cfg.override(args.set)
+    cfg = cfg.override(args.set)
+    get_preset(cfg.model)  # an unknown model is refused here, not after the data are collected
+    return cfg
 
 
 def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] = "") -> list[str]:
