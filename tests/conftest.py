@@ -1,4 +1,6 @@
 import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -40,3 +42,9 @@ def make_demo(n=4, h=30, obs_dim=6, act_dim=2, actions=False):
     if actions:
         td["action"] = torch.rand(n, h, act_dim) * 2 - 1
     return td
+
+
+def run_reproduce(run_dir, args, timeout=1200) -> subprocess.CompletedProcess:
+    """``python -m torchrl_hdt.reproduce --run-dir <run_dir> <args>`` in a fresh process."""
+    return subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--run-dir", str(run_dir), *args],
+                          capture_output=True, text=True, timeout=timeout)

@@ -1,24 +1,18 @@
 """The baselines through the reproduction command (tiny): a row each, meta-LfO only where the
 paper's appendix runs it, all parameters fine-tuned, a rerun trains nothing."""
 import json
-import subprocess
-import sys
 
 import pytest
+from conftest import run_reproduce
 
 ARGS = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--tasks", "s3_2-g1_1", "--seeds", "0",
         "--train-tasks", "1", "--methods", "bc", "iql", "--set", "pretrain_iterations=1", "--quiet"]
 
 
-def reproduce(run_dir):
-    return subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--run-dir", str(run_dir), *ARGS],
-                          capture_output=True, text=True, timeout=600)
-
-
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("reproduce")
-    return run_dir, reproduce(run_dir)
+    return run_dir, run_reproduce(run_dir, ARGS)
 
 
 def test_a_row_per_baseline(run):
@@ -41,6 +35,6 @@ def test_rerun_trains_nothing(run):
     run_dir, first = run
     out = run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json"
     rows = json.loads(out.read_text())["rows"]
-    again = reproduce(run_dir)
+    again = run_reproduce(run_dir, ARGS)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "iterations in" not in again.stderr and json.loads(out.read_text())["rows"] == rows

@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import pytest
+from conftest import run_reproduce
 
 from torchrl_hdt.reproduce import summary_rows
 from torchrl_hdt.train.methods import METHODS
@@ -15,8 +16,7 @@ ARGS = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--tasks",
 
 
 def reproduce(run_dir, *extra):
-    return subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--run-dir", str(run_dir), *ARGS, *extra],
-                          capture_output=True, text=True, timeout=1200)
+    return run_reproduce(run_dir, [*ARGS, *extra])
 
 
 @pytest.fixture(scope="module")
