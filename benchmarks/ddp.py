@@ -48,9 +48,10 @@ def worker(size: str, updates: int, threads: int) -> None:
     g = torch.Generator().manual_seed(rank)
     ends = torch.randint(0, 200, (b,), generator=g)
     mask = torch.arange(k)[None] > (k - 2 - ends[:, None])  # left padding where the episode starts late
-    batch = TensorDict(observation=torch.randn(b, k, 39, generator=g), action=torch.rand(b, k, 4, generator=g) * 2 - 1,
-                       return_to_go=torch.rand(b, k, 1, generator=g), timestep=(ends[:, None] - k + 1 + torch.arange(k)).clamp_min(0),
-                       mask=mask, batch_size=[b])
+    timestep = (ends[:, None] - k + 1 + torch.arange(k)).clamp_min(0)
+    batch = TensorDict(observation=torch.randn(b, k, 39, generator=g),
+                       action=torch.rand(b, k, 4, generator=g) * 2 - 1,
+                       return_to_go=torch.rand(b, k, 1, generator=g), timestep=timestep, mask=mask, batch_size=[b])
     for _ in range(2):
         learner.update(batch)
     if n > 1:

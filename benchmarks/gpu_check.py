@@ -129,7 +129,8 @@ def main(argv=None) -> dict:
 
     device = resolve_device(args.device)
     smoke = args.smoke
-    result = {"machine": machine_info(), "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"}
+    card = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+    result = {"machine": machine_info(), "device": card}
     result["matmul_flops"] = matmul_rates(device, 256 if smoke else 8192, 1 if smoke else args.repeats)
     result["train_step"] = train_steps(device, SMOKE if smoke else PAPER, 1 if smoke else args.repeats,
                                        compile=not smoke)

@@ -31,6 +31,7 @@ from torchrl_hdt.collectors.online import EpsilonGreedy, make_collector
 from torchrl_hdt.envs.suite import Suite, seed_episodes
 from torchrl_hdt.train.adapt import episode_success
 from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.evaluate import greedy_episodes
 from torchrl_hdt.train.protocol import episode_seeds
 from torchrl_hdt.train.stage import Stage
 
@@ -54,11 +55,7 @@ class BaselineAdaptation:
         reports them (``target_return`` is not read: nothing is return-conditioned)."""
         seed_episodes(env, list(seeds))
         self.agent.actor.eval()
-        td = env.rollout(self.suite.max_episode_steps, self.agent.policy, break_when_any_done=False)
-        ok = self.suite.episode_success(td["next", "reward"], td.get(("next", "success"), None))
-        returns = td["next", "reward"].sum((-2, -1))
-        return {"success_rate": ok.float().mean().item(), "mean_return": returns.mean().item(),
-                "success": ok.tolist(), "return": returns.tolist()}
+        return greedy_episodes(self.suite, env, self.agent.policy)
 
     def _fit(self, name: str, directory, iterations: int, cfg: PipelineConfig, logger, progress, state: dict,
              step) -> dict:

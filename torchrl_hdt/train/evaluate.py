@@ -15,7 +15,7 @@ from torchrl_hdt.collectors.online import make_rollout_env
 from torchrl_hdt.envs.suite import Suite, seed_episodes
 from torchrl_hdt.modules import RolloutContext
 
-__all__ = ["evaluate", "first_success", "data_efficiency"]
+__all__ = ["evaluate", "greedy_episodes", "first_success", "data_efficiency"]
 
 
 @torch.no_grad()
@@ -52,11 +52,18 @@ def evaluate(suite: Suite, task, actor, target_return: float, episodes: int = 10
     was_training = actor.training
     actor.eval()
     try:
-        td = env.rollout(suite.max_episode_steps, policy, break_when_any_done=False)
+        return greedy_episodes(suite, env, policy)
     finally:
         actor.train(was_training)
         if own_env:
             env.close()
+
+
+@torch.no_grad()
+def greedy_episodes(suite: Suite, env, policy) -> dict:
+    """One whole episode of every env of ``env`` under ``policy`` (any env policy), scored by the
+    suite's success criterion: what :func:`evaluate` returns."""
+    td = env.rollout(suite.max_episode_steps, policy, break_when_any_done=False)
     reward, success = td["next", "reward"], td.get(("next", "success"), None)
     ok = suite.episode_success(reward, success)
     returns = reward.sum((-2, -1))

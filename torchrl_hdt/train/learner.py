@@ -3,8 +3,9 @@
 Holds the optimiser (AdamW over exactly the parameters the stage trains: the whole DT, the
 hypernetwork, the adapters ψ or the prompt), a linear warm-up, gradient clipping and optional bf16
 autocast (``"auto"``: where bf16 is fast, see :mod:`torchrl_hdt.precision`). Batches come from the
-CPU and are moved to the parameters' device here (:func:`~torchrl_hdt.device.to_device`). Parameters outside
-``params`` get ``requires_grad=False`` from the caller, so no gradient is computed for them.
+CPU and are moved to the parameters' device here (:func:`~torchrl_hdt.device.to_device`).
+Parameters outside ``params`` get ``requires_grad=False`` from the caller, so no gradient is
+computed for them.
 """
 from __future__ import annotations
 
@@ -15,8 +16,8 @@ from tensordict import TensorDictBase
 
 from torchrl_hdt.device import to_device
 from torchrl_hdt.objectives import ActionMSELoss
-from torchrl_hdt.train.distributed import all_reduce_gradients, world
 from torchrl_hdt.precision import resolve_autocast
+from torchrl_hdt.train.distributed import all_reduce_gradients, world
 
 __all__ = ["Learner"]
 
@@ -34,9 +35,7 @@ class Learner:
     Examples:
         >>> import torch
         >>> from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
-        >>> from torchrl_hdt.device import to_device
-from torchrl_hdt.objectives import ActionMSELoss
-from torchrl_hdt.train.distributed import all_reduce_gradients, world
+        >>> from torchrl_hdt.objectives import ActionMSELoss
         >>> dt = DecisionTransformer(6, 2, embed_dim=32)
         >>> learner = Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), lr=1e-3)
         >>> learner.state_dict().keys()
