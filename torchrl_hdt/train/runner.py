@@ -163,8 +163,8 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
     if setting == "meta-il" and any(not 0 < k < cfg.il_iterations for k in il_curve):
         raise ValueError(f"il_curve points must be in (0, {cfg.il_iterations}), got {list(il_curve)}")
     rank, world_size = world()  # under torchrun the ranks share the (task, seed) pairs
-    if world_size > 1:
-        logger, progress = (logger, progress) if rank == 0 else (None, False)
+    if rank > 0:  # rank 0 logs and shows progress for the group
+        logger, progress = None, False
     results, index = [], -1
     for task in tasks:
         demo = offline.dataset.demos(task.name)[0]
