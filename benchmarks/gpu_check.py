@@ -1,5 +1,5 @@
 """The GPU check: paper-size training on one GPU against TorchRL's ``DTActor``, MFU, and a few
-hundred updates of real ML45 pre-training, in under 8 minutes.
+hundred updates of real ML45 pre-training; meant to take under 8 minutes (not yet timed on a GPU).
 
     python -m benchmarks.gpu_check --save gpu.json          # on a machine with a CUDA GPU
     python -m benchmarks.gpu_check --smoke --device cpu     # the same code path, tiny, on a CPU
