@@ -46,9 +46,6 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
         p.requires_grad_(id(p) in trained_ids)
     params = [p for m in trained for p in m.parameters()]
     rank, world_size = world()
-    if cfg.batch_per_task % world_size:
-        raise ValueError(f"batch_per_task={cfg.batch_per_task} must be a multiple of the {world_size} "
-                         "data-parallel processes")
     broadcast_module(actor)  # a fresh model starts alike on every rank
     sampler = MultiTaskSampler(dataset, tasks, batch_per_task=cfg.batch_per_task, context=cfg.context,
                                seed=seed, shard=(rank, world_size))
