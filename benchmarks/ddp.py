@@ -11,6 +11,14 @@ Contenders are launched round-robin (one launch each per round, the order rotate
 ``single_1t`` and ``single_2t`` as one process, ``ddp_2x1t`` through ``torch.distributed.run``.
 Each launch times ``updates`` updates after 2 warm-up updates; its rate is global windows per
 second. Run it alone on the machine: any other load breaks the comparison.
+
+Budget (``budget_s``, default ``BUDGET_S`` = 180 s at the paper size; ``python -m benchmarks.run
+--only ddp --budget 180``): a first ``single_1t`` launch of 2 timed updates measures the launch
+overhead (start-up, imports, warm-up) and one update's time; the number of timed updates per
+launch is then what lets every round fit the rest of the budget (at least 2), charging every
+launch the single process's update time (the slowest of the three); where not even the default 2
+rounds of 2 updates fit, fewer rounds run (at least 1), so a budget below about 4 launch
+overheads is overrun. The calibration launch is not one of the timed rounds.
 """
 from __future__ import annotations
 
@@ -23,7 +31,10 @@ import time
 from benchmarks.common import check, median, ratio
 
 NAME = "ddp"
-FIELDS = ("size", "updates", "windows_per_s", "ddp_vs_single_1t", "ddp_vs_single_2t", "checks")
+FIELDS = ("size", "updates", "repeats", "calibration", "windows_per_s", "ddp_vs_single_1t",
+          "ddp_vs_single_2t", "checks")
+#: seconds the paper-size measurement aims to take (calibration launch included)
+BUDGET_S = 180.0
 SIZES = {"paper": dict(embed_dim=512, n_layers=4, n_heads=8, batch=64),
          "smoke": dict(embed_dim=32, n_layers=1, n_heads=1, batch=8)}
 
@@ -65,6 +76,7 @@ def worker(size: str, updates: int, threads: int) -> None:
 
 
 def _launch(size: str, updates: int, procs: int, threads: int) -> float:
+    """Runs one launch; returns the seconds its ``updates`` timed updates took (rank 0)."""
     env = dict(os.environ, OMP_NUM_THREADS=str(threads))
     cmd = [sys.executable, "-m", "benchmarks.ddp", size, str(updates), str(threads)]
     if procs > 1:
@@ -74,9 +86,42 @@ def _launch(size: str, updates: int, procs: int, threads: int) -> float:
     return json.loads(out.strip().splitlines()[-1])["seconds"]
 
 
-def run(smoke: bool = False, repeats: int | None = None) -> dict:
-    size, updates = ("smoke", 2) if smoke else ("paper", 20)
-    repeats = repeats or (1 if smoke else 3)
+def updates_for_budget(budget_s: float, launch_s: float, update_s: float, repeats: int,
+                       launches: int = 3) -> int:
+    """Timed updates per launch so that ``repeats`` rounds of ``launches`` launches fit
+    ``budget_s``, given one launch's fixed cost ``launch_s`` and one update's ``update_s``.
+
+    Examples:
+        >>> updates_for_budget(180.0, launch_s=10.0, update_s=1.0, repeats=2)
+        20
+        >>> updates_for_budget(10.0, launch_s=10.0, update_s=1.0, repeats=2)  # never under 2
+        2
+    """
+    per_launch = budget_s / (repeats * launches) - launch_s
+    return max(2, int(per_launch / max(update_s, 1e-9)))
+
+
+def _calibrate(size: str) -> tuple[float, float, float]:
+    """One ``single_1t`` launch of 2 timed updates: ``(its wall time, launch overhead, one update)``."""
+    tic = time.perf_counter()
+    seconds = _launch(size, 2, 1, 1)
+    wall = time.perf_counter() - tic
+    return wall, wall - seconds, seconds / 2
+
+
+def run(smoke: bool = False, repeats: int | None = None, budget_s: float | None = None) -> dict:
+    """``budget_s``: aim for this many seconds (default ``BUDGET_S`` at the paper size, none for the
+    smoke run: 2 updates); the timed updates per launch follow from a calibration launch."""
+    size = "smoke" if smoke else "paper"
+    repeats = repeats or (1 if smoke else 2)
+    budget_s = budget_s if budget_s is not None else (None if smoke else BUDGET_S)
+    updates, calibration = 2, None
+    if budget_s is not None:
+        wall, overhead, update_s = _calibrate(size)
+        rounds_that_fit = int((budget_s - wall) / (3 * (overhead + 2 * update_s)))
+        repeats = max(1, min(repeats, rounds_that_fit))  # fewer rounds before fewer updates
+        updates = updates_for_budget(budget_s - wall, overhead, update_s, repeats)
+        calibration = {"launch_s": overhead, "update_s": update_s, "budget_s": budget_s}
     launches = {"single_1t": (1, 1), "single_2t": (1, 2), "ddp_2x1t": (2, 1)}
     times = {name: [] for name in launches}
     names = list(launches)
@@ -86,8 +131,8 @@ def run(smoke: bool = False, repeats: int | None = None) -> dict:
     batch = SIZES[size]["batch"]
     rate = {name: batch * updates / median(t) for name, t in times.items()}
     vs_1t, vs_2t = ratio(times["single_1t"], times["ddp_2x1t"]), ratio(times["single_2t"], times["ddp_2x1t"])
-    return {"size": size, "updates": updates, "windows_per_s": rate, "ddp_vs_single_1t": vs_1t,
-            "ddp_vs_single_2t": vs_2t,
+    return {"size": size, "updates": updates, "repeats": repeats, "calibration": calibration,
+            "windows_per_s": rate, "ddp_vs_single_1t": vs_1t, "ddp_vs_single_2t": vs_2t,
             "checks": [check("paper: 2 procs / 1 proc (1 thread each) windows/s", vs_1t, 1.6),
                        check("paper: 2 procs x 1 thread / 1 proc x 2 threads", vs_2t, 1.0)]}
 

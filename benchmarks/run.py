@@ -7,6 +7,7 @@ Usage (from the repository root)::
     python -m benchmarks.run --only train_step,mfu
     python -m benchmarks.run --smoke --json       # one tiny iteration of everything (CI)
     python -m benchmarks.run --save bench.json    # the table, and the JSON object into a file
+    python -m benchmarks.run --only ddp --budget 180  # a time budget, where a benchmark takes one
 
 Every figure is a ratio between two things measured in the same run on the same machine (see
 :mod:`benchmarks.common`); absolute rates are reported beside them for context only.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import json
 import os
 import sys
@@ -83,6 +85,8 @@ def main(argv=None) -> int:
     parser.add_argument("--save", default=None, help="also write the JSON object to this file")
     parser.add_argument("--smoke", action="store_true", help="one tiny iteration of everything")
     parser.add_argument("--repeats", type=int, default=None, help="timed rounds (default: per benchmark)")
+    parser.add_argument("--budget", type=float, default=None,
+                        help="seconds each benchmark that takes a budget (ddp) aims for (default: its own)")
     parser.add_argument("--threads", type=int, default=DEFAULT_THREADS, help="torch threads")
     args = parser.parse_args(argv)
     names = list(BENCHMARKS) if args.only is None else [n.strip() for n in args.only.split(",") if n.strip()]
@@ -96,7 +100,11 @@ def main(argv=None) -> int:
         if not args.json:
             print(f"[{name}] running...", file=sys.stderr, flush=True)
         try:
-            res = importlib.import_module(BENCHMARKS[name]).run(smoke=args.smoke, repeats=args.repeats)
+            bench = importlib.import_module(BENCHMARKS[name])
+            kwargs = {"smoke": args.smoke, "repeats": args.repeats}
+            if args.budget is not None and "budget_s" in inspect.signature(bench.run).parameters:
+                kwargs["budget_s"] = args.budget
+            res = bench.run(**kwargs)
         except Exception:  # noqa: BLE001 - reported, and the exit status says so
             res, ok = {"error": traceback.format_exc(), "checks": []}, False
         res["seconds"] = time.perf_counter() - start

@@ -1,6 +1,7 @@
 """Data-parallel offline training under torchrun (2 CPU processes, gloo): the same updates as one
 process on the union of the ranks' shards, resumable, checkpoints from rank 0 only."""
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -21,16 +22,26 @@ CFG = get_pipeline_preset("tiny").replace(batch_per_task=4, updates_per_iteratio
 TASKS = ["s3_3-g1_1", "s4_4-g2_2"]
 
 FIT = """
-import sys, torch
+import os, sys, torch
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
 from torchrl_hdt.train import get_pipeline_preset
 from torchrl_hdt.train.distributed import init_distributed, is_main, world
+from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.offline import fit_offline
 
 data, out, iterations = sys.argv[1], sys.argv[2], [int(i) for i in sys.argv[3].split(",")]
 torch.set_num_threads(1)
 init_distributed(torch.device("cpu"))
+crash_at, calls = int(os.environ.get("CRASH_AT_UPDATE", 0)), [0]
+if crash_at and is_main():  # rank 0 dies at the start of that update, as if killed
+    update = Learner.update
+    def crashing(self, batch):
+        calls[0] += 1
+        if calls[0] == crash_at:
+            os._exit(3)
+        return update(self, batch)
+    Learner.update = crashing
 cfg = get_pipeline_preset("tiny").replace(batch_per_task=4, updates_per_iteration=2, warmup_steps=1,
                                           checkpoint_interval=1, autocast=False)
 torch.manual_seed(1 + world()[0])  # ranks start apart: rank 0's weights must reach every rank
@@ -58,12 +69,12 @@ def single_process(data, directory, iterations: int) -> dict:
     return dt.state_dict()
 
 
-def torchrun(tmp_path, data, out, iterations: str):
+def torchrun(tmp_path, data, out, iterations: str, env: dict | None = None):
     script = tmp_path / "fit.py"
     script.write_text(textwrap.dedent(FIT))
     return subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                            str(script), str(data), str(out), iterations],
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=300, env=None if env is None else {**os.environ, **env})
 
 
 def test_two_processes_make_the_single_process_updates(data, tmp_path):
@@ -80,6 +91,22 @@ def test_two_processes_make_the_single_process_updates(data, tmp_path):
     single = torch.load(tmp_path / "single" / "pretrain.pt", weights_only=True)
     for a, b in zip(ckpt["history"], single["history"]):  # logged losses: the mean over both ranks
         assert a["loss"] == pytest.approx(b["loss"], rel=1e-5)
+
+
+def test_resume_after_an_interruption_under_ddp_equals_the_uninterrupted_run(data, tmp_path):
+    """Rank 0 dies at the first update of iteration 3 (after the checkpoint of iteration 2): the
+    launch fails, the same command then resumes and ends with the weights of one uninterrupted run."""
+    expected = single_process(data, tmp_path / "single", 3)
+    out = tmp_path / "ddp"
+    out.mkdir()
+    crashed = torchrun(tmp_path, data, out, "3", env={"CRASH_AT_UPDATE": str(2 * CFG.updates_per_iteration + 1)})
+    assert crashed.returncode != 0 and not (out / "final.pt").exists()
+    assert torch.load(out / "pretrain.pt", weights_only=True)["iteration"] == 2
+    proc = torchrun(tmp_path, data, out, "3")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = torch.load(out / "final.pt")
+    for k, v in expected.items():
+        torch.testing.assert_close(got[k], v, rtol=1e-5, atol=1e-6, msg=k)
 
 
 def test_shards_together_are_the_single_process_batch(data):
