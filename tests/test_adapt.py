@@ -5,6 +5,7 @@ import torch
 
 from torchrl_hdt.data.collect import collect
 from torchrl_hdt.data.dataset import ExpertDataset
+from torchrl_hdt.collectors import OnlineEpisodeBuffer
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.presets import build_model, get_preset
 from torchrl_hdt.train import (demo_without_actions, get_pipeline_preset, meta_il, meta_lfo,
@@ -90,6 +91,36 @@ def test_meta_lfo_resume_equals_uninterrupted(setup, tmp_path, monkeypatch):
         assert torch.equal(a, b)
     assert [h["success"] for h in hist] == [h["success"] for h in ref_hist]
     assert [h["loss"] for h in hist] == [h["loss"] for h in ref_hist]
+
+
+def test_meta_lfo_over_two_collector_workers_collects_the_single_process_episodes(setup, tmp_path):
+    """3 envs (1 greedy) split 2 + 1 over TorchRL's MultiSyncCollector: the env seeds and the
+    ε-greedy draws are those of one process, so everything random is equal exactly; the DT's
+    actions differ in the last bits only (its matmuls run on batches of 2 and 1 instead of 3)."""
+    suite, dataset, spec, backbone, hypernet = setup
+    demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
+    cfg = CFG.replace(lfo_iterations=2, lfo_episodes_per_iteration=3, lfo_greedy_episodes=1)
+    runs = []
+    for workers in (1, 2):
+        adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
+        out = meta_lfo(adaptation, suite, TEST_TASK, demo, cfg, tmp_path / str(workers), seed=1, progress=False,
+                       collector_workers=workers)
+        buffer = OnlineEpisodeBuffer(6, T)
+        buffer.load_state_dict(torch.load(tmp_path / str(workers) / "meta_lfo.pt", weights_only=True)["state"]["buffer"])
+        runs.append((buffer.episodes, out["history"], [p.detach().clone() for p in adaptation.parameters()]))
+    (one, hist1, psi1), (multi, hist2, psi2) = runs
+    assert one.shape == multi.shape == (6, T)
+    assert one["explored"].any() and not one["explored"][[0, 3]].any()  # env 0 of each iteration is greedy
+    for key in ("explored", ("next", "reward"), ("next", "success"), ("next", "done")):
+        assert torch.equal(one[key], multi[key]), key
+    assert torch.equal(one["observation"][:, 0], multi["observation"][:, 0])  # the same episode starts
+    for key in ("observation", "action", "return_to_go"):
+        torch.testing.assert_close(multi[key], one[key], rtol=1e-4, atol=1e-5, msg=str(key))
+    assert [h["success"] for h in hist1] == [h["success"] for h in hist2]
+    for a, b in zip(psi1, psi2):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="collector_workers"):
+        meta_lfo(adaptation, suite, TEST_TASK, demo, cfg, tmp_path / "x", collector_workers=2, env=object())
 
 
 def test_meta_il_needs_actions_and_trains_only_psi(setup, tmp_path):

@@ -257,6 +257,21 @@ def test_pointmaze_cli_integration(tmp_path):
     assert main(argv)["steps"] == 0  # resumed: nothing left to do
 
 
+def test_multisync_collector_workers_give_the_single_process_dataset(tmp_path):
+    """PointMaze through TorchRL's MultiSyncCollector (the CLI's --collector-workers): 3 noisy
+    episodes split 2 + 1 over two worker processes, bit-identical to one process."""
+    pytest.importorskip("torchrl_hdt.envs.pointmaze")
+    args = ["--suite", "pointmaze", "--episodes", "3", "--demos", "1", "--tasks", "s3_3-g1_1,s3_2-g1_1",
+            "--max-episode-steps", "20"]
+    main([*args, "--out", str(tmp_path / "one")])
+    assert main([*args, "--out", str(tmp_path / "multi"), "--collector-workers", "2"])["steps"] == (3 + 1 + 1) * 20
+    assert_same_dataset(tmp_path / "one", tmp_path / "multi")
+    with pytest.raises(ValueError, match="collector_workers"):
+        collect("pointmaze", tmp_path / "x", episodes=1, workers=2, collector_workers=2)
+    with pytest.raises(ValueError, match="vectorized"):
+        run(tmp_path / "toy", collector_workers=2)  # the toy suite steps its envs one by one
+
+
 def test_base_seed_reaches_the_env(tmp_path):
     """Noise-free demos differ between base seeds only if every episode reseeds the env."""
     run(tmp_path / "s1", tasks=["goal0"])

@@ -31,8 +31,13 @@ task (train and test), ``--demos`` noise-free demonstrations. The layout is desc
   suite's paper criterion, :meth:`Suite.episode_success`) and mean return of the demos and of the
   noisy episodes.
 
+* ``--collector-workers C`` instead steps the episodes of one task part in ``C`` processes of
+  TorchRL's ``MultiSyncCollector`` (each a contiguous slice of them, seeded as above: the same
+  data as in one process, tested); its workers start anew for every task part (~3 s, forked),
+  so ``--workers`` stays the faster way to collect many tasks.
+
 Multi-machine collection is out of scope here; TorchRL's ``RayCollector`` / ``DistributedCollector``
-are the engines to reach for then.
+are the engines to reach for then (README, "Beyond one CPU").
 
 Examples:
     >>> import tempfile
@@ -50,6 +55,7 @@ import argparse
 import concurrent.futures as cf
 import ctypes
 import errno
+import functools
 import json
 import multiprocessing as mp
 import os
@@ -66,6 +72,7 @@ import torch
 from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
+from torchrl_hdt.collectors.multi import EnvSlice, make_multi_collector, split_batch
 from torchrl_hdt.data.dataset import (FORMAT_VERSION, PARTS, ExpertDataset, compute_stats,
                                       episode_layout, part_bytes, read_json, write_json, write_task)
 from torchrl_hdt.envs.suite import Suite, Task, get_suite, seed_episodes
@@ -157,8 +164,52 @@ _ROLLOUT_KEYS = ("observation", "action", ("next", "reward"), ("next", "success"
 BATCH = 10
 
 
+def _seeded_env(suite: Suite, task: Task, env_seeds: list[int]):
+    """A batch of envs seeded with ``env_seeds`` before every reset (:class:`EnvSlice`), so the
+    episodes start alike however many resets the collector issues."""
+    return suite.make_env(task, num_envs=len(env_seeds)).append_transform(EnvSlice(0, env_seeds))
+
+
+class _NoisyExpertFromFirstStep(NoisyPolicy):
+    """A :class:`NoisyPolicy` whose generators are (re)seeded at the first step of the episodes:
+    TorchRL's collector calls its policy once when it starts (to learn its outputs), which would
+    otherwise use up noise."""
+
+    def __init__(self, suite: Suite, task: Task, noise: float, noise_seeds: list[int]):
+        super().__init__(suite.make_expert(task), noise, noise_seeds)
+        self.seeds = noise_seeds
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        if not bool(td.get("step_count").any()):
+            for generator, seed in zip(self.generators, self.seeds):
+                generator.manual_seed(int(seed))
+        return super().__call__(td)
+
+
+def _collect_part_multi(suite: Suite, task: Task, part: str, n: int, noise: float, seed: int, length: int,
+                        workers: int) -> TensorDictBase:
+    """One task part over TorchRL's ``MultiSyncCollector``: every worker steps a contiguous slice of
+    the part's episodes as one batch, seeded with the same per-episode seeds as in one process."""
+    seeds = [episode_seeds(seed, task.task_id, part, i) for i in range(n)]
+    slices = split_batch(n, workers)
+    collector = make_multi_collector(
+        [functools.partial(_seeded_env, suite, task, [seeds[i][0] for i in rows]) for rows in slices],
+        policy_factories=[functools.partial(_NoisyExpertFromFirstStep, suite, task, noise if part == "episodes" else 0.0,
+                                            [seeds[i][1] for i in rows]) for rows in slices],
+        frames_per_batch=[len(rows) * length for rows in slices], total_frames=n * length,
+        reset_at_each_iter=False)
+    try:
+        rollout = next(iter(collector)).select(*_ROLLOUT_KEYS)
+    finally:
+        collector.shutdown()
+    _progress(n)
+    return episode_layout(rollout.to_tensordict())
+
+
 def _collect_part(suite: Suite, task: Task, part: str, n: int, noise: float, seed: int,
-                  length: int) -> TensorDictBase:
+                  length: int, collector_workers: int = 1) -> TensorDictBase:
+    if collector_workers > 1:
+        return _collect_part_multi(suite, task, part, n, noise, seed, length, collector_workers)
     rollouts, env = [], None
     batch = BATCH if suite.vectorized else 1
     for first in range(0, n, batch):
@@ -181,7 +232,8 @@ def _collect_task(job: dict) -> int:
     steps = 0
     for part, n in job["parts"].items():
         _check_space(job["root"], job["bytes"][part])
-        td = _collect_part(job["suite"], job["task"], part, n, job["noise"], job["seed"], job["length"])
+        td = _collect_part(job["suite"], job["task"], part, n, job["noise"], job["seed"], job["length"],
+                           job["collector_workers"])
         write_task(job["root"], part, job["task"].name, td)
         steps += td.numel()
     return steps
@@ -273,7 +325,7 @@ def _prepare(root: Path, meta: dict, overwrite: bool) -> None:
 def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, noise: float = 0.1,
             workers: int = 1, *, tasks: Sequence[str | int] | None = None, seed: int = 0,
             suite_kwargs: dict | None = None, overwrite: bool = False, report: bool = False,
-            progress: bool = True) -> dict:
+            progress: bool = True, collector_workers: int = 1) -> dict:
     """Collects (or finishes) an expert dataset; what the command line runs.
 
     Args:
@@ -290,6 +342,9 @@ def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, 
         overwrite: discard an existing dataset in ``out`` instead of resuming it.
         report: also write ``report.md`` and ``report.json`` (see :func:`write_report`).
         progress: show a tqdm progress bar over episodes.
+        collector_workers: processes stepping the episodes of one task part together (TorchRL's
+            ``MultiSyncCollector``, each worker a contiguous slice of them as one batch; a
+            vectorized suite; not with ``workers > 1``); the same data as in one process.
 
     Returns:
         ``{"steps": env steps collected now, "seconds": ..., "steps_per_s": ..., "tasks": names of
@@ -309,12 +364,16 @@ def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, 
     suite_kwargs = dict(suite_kwargs or {})
     if isinstance(suite, str):
         suite = get_suite(suite, **suite_kwargs)
+    if collector_workers < 1 or (collector_workers > 1 and (workers > 1 or not suite.vectorized)):
+        raise ValueError(f"collector_workers must be >= 1, and 1 unless workers is 1 and the suite is vectorized, "
+                         f"got collector_workers={collector_workers}, workers={workers}, suite "
+                         f"{suite.name!r} vectorized={suite.vectorized}")
     chosen = sorted({suite.task(t) for t in tasks} if tasks else suite.tasks, key=lambda t: t.task_id)
     task_names = [t.name for t in chosen] if tasks else None
     root = Path(out)
     meta = _settings(suite, suite_kwargs, chosen, task_names, episodes, demos, noise, seed)
     with lock_directory(root, "dataset directory"):
-        return _collect(suite, root, meta, chosen, overwrite, workers, report, progress)
+        return _collect(suite, root, meta, chosen, overwrite, workers, report, progress, collector_workers)
 
 
 def _missing(root: Path, jobs: list[dict]) -> list[tuple[dict, str]]:
@@ -323,7 +382,7 @@ def _missing(root: Path, jobs: list[dict]) -> list[tuple[dict, str]]:
 
 
 def _collect(suite: Suite, root: Path, meta: dict, chosen: list[Task], overwrite: bool, workers: int,
-             report: bool, progress: bool) -> dict:
+             report: bool, progress: bool, collector_workers: int = 1) -> dict:
     """The collection of :func:`collect` in the locked directory ``root``."""
     _prepare(root, meta, overwrite)
     dataset = ExpertDataset(root)
@@ -335,7 +394,7 @@ def _collect(suite: Suite, root: Path, meta: dict, chosen: list[Task], overwrite
         parts = {p: n for p, n in wanted.items() if not (root / p / task.name).is_dir()}
         if parts:
             jobs.append({"suite": suite, "task": task, "parts": parts, "noise": meta["noise"], "seed": meta["seed"],
-                         "length": length, "root": str(root),
+                         "length": length, "root": str(root), "collector_workers": collector_workers,
                          "bytes": {p: part_bytes(n, length, suite.obs_dim, suite.act_dim) for p, n in parts.items()}})
     total = sum(sum(job["parts"].values()) for job in jobs)
     start = time.perf_counter()
@@ -418,6 +477,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--noise", type=float, default=0.1, help="std of the Gaussian action noise")
     parser.add_argument("--out", required=True, help="dataset directory")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (tasks in parallel)")
+    parser.add_argument("--collector-workers", type=int, default=1,
+                        help="processes stepping the episodes of a task part together (TorchRL's MultiSyncCollector)")
     parser.add_argument("--tasks", default=None, help="comma-separated task names (default: all)")
     parser.add_argument("--seed", type=int, default=0, help="base seed of every episode's seeds")
     parser.add_argument("--max-episode-steps", type=int, default=None,
@@ -432,7 +493,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         suite_kwargs["max_episode_steps"] = args.max_episode_steps
     summary = collect(args.suite, args.out, args.episodes, args.demos, args.noise, args.workers,
                       tasks=args.tasks.split(",") if args.tasks else None, seed=args.seed,
-                      suite_kwargs=suite_kwargs, overwrite=args.overwrite, report=args.report)
+                      suite_kwargs=suite_kwargs, overwrite=args.overwrite, report=args.report,
+                      collector_workers=args.collector_workers)
     print(f"collected {summary['steps']} steps of {len(summary['tasks'])} task(s) in "
           f"{summary['seconds']:.1f} s ({summary['steps_per_s']:.0f} steps/s); "
           f"dataset: {ExpertDataset(args.out)}")

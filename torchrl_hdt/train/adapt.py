@@ -14,6 +14,7 @@ The pre-trained DT and the hypernetwork passed in are never modified.
 from __future__ import annotations
 
 import copy
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +23,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
+from torchrl_hdt.collectors.multi import (ExplorationSlice, make_multi_collector, rollout_env_slice,
+                                          split_batch)
 from torchrl_hdt.collectors.online import (EpsilonGreedy, OnlineEpisodeBuffer, make_collector,
                                            make_rollout_env)
 from torchrl_hdt.data.sampler import demo_batch
@@ -136,8 +139,9 @@ def meta_il(adaptation: Adaptation, demo: TensorDictBase, cfg: PipelineConfig, d
 
 def make_lfo_policy(adaptation: Adaptation, suite: Suite, cfg: PipelineConfig, env) -> RolloutContext:
     """The rollout policy of meta-LfO: the adapted DT on the last K steps, then ε-greedy with the
-    first ``lfo_greedy_episodes`` envs of the batch greedy (``policy.exploration``)."""
-    n_envs, n_greedy = env.batch_size.numel(), cfg.lfo_greedy_episodes
+    first ``lfo_greedy_episodes`` envs of the batch greedy (``policy.exploration``); ``env`` gives
+    the action bounds, ``cfg.lfo_episodes_per_iteration`` the batch size."""
+    n_envs, n_greedy = cfg.lfo_episodes_per_iteration, cfg.lfo_greedy_episodes
     low, high = env.action_spec.space.low, env.action_spec.space.high
     rates = [0.0] * n_greedy + [cfg.eps] * (n_envs - n_greedy)
     explore = EpsilonGreedy(rates, low[0] if low.dim() > 1 else low, high[0] if high.dim() > 1 else high)
@@ -159,7 +163,7 @@ def episode_success(suite: Suite, episodes: TensorDictBase) -> torch.Tensor | No
 
 def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, cfg: PipelineConfig,
              directory: str | Path, seed: int = 0, logger=None, progress: bool = True,
-             name: str = "meta_lfo", env=None) -> dict:
+             name: str = "meta_lfo", env=None, collector_workers: int = 1) -> dict:
     """Algorithm 2: online adaptation from a demonstration without actions.
 
     Every iteration collects ``lfo_episodes_per_iteration`` whole episodes with TorchRL's
@@ -181,6 +185,9 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         seed: the adaptation seed.
         env: an existing batch of ``lfo_episodes_per_iteration`` envs of ``task`` conditioned on
             the demo's return (:func:`~torchrl_hdt.collectors.make_rollout_env`) to reuse.
+        collector_workers: processes stepping the envs (TorchRL's ``MultiSyncCollector``, each
+            worker a slice of the batch, :mod:`torchrl_hdt.collectors.multi`); 1: TorchRL's
+            ``Collector`` in this process. The same seeds give the same episodes either way.
 
     Returns:
         the stage result; its ``history`` has, per iteration, the collected episodes' success
@@ -194,12 +201,20 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     task = suite.task(task)
     demo = demo_without_actions(demo)
     target_return = float(demo["return_to_go"][0])
+    if collector_workers < 1 or (collector_workers > 1 and env is not None):
+        raise ValueError(f"collector_workers must be >= 1, and 1 with an existing env (the workers make "
+                         f"their own), got collector_workers={collector_workers}, env={env is not None}")
     if env is None:
-        env = make_rollout_env(suite, task, n_envs, target_return, seed=seed)
+        env = make_rollout_env(suite, task, n_envs if collector_workers == 1 else 1, target_return, seed=seed)
     elif env.batch_size.numel() != n_envs:
         raise ValueError(f"env has batch {tuple(env.batch_size)}, expected {n_envs} envs")
     policy = make_lfo_policy(adaptation, suite, cfg, env)
-    collector = make_collector(env, policy, horizon)
+    seeds = functools.partial(episode_seeds, seed, task.task_id, "online", n_envs=n_envs)
+    if collector_workers == 1:
+        collector = make_collector(env, policy, horizon)
+    else:  # the workers' envs count their iterations from the first one run (a resumed stage's)
+        env.close()
+        collector, batches = None, None
     buffer = OnlineEpisodeBuffer(cfg.lfo_iterations * n_envs, horizon)
     loss = ActionMSELoss(adaptation.actor)
     loss.set_keys(mask="target_mask")  # which executed actions are targets: imitation_mask
@@ -208,13 +223,27 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     generator = torch.Generator().manual_seed(seed)
     needs_success = cfg.lfo_train_on in PRIVILEGED_RULES or cfg.imitate_exploration == "successful"
 
+    def collect(it: int) -> TensorDictBase:
+        nonlocal collector, batches
+        if collector_workers == 1:
+            seed_episodes(env, seeds(it))
+            policy.exploration.set_seed(seeds(it)[0])
+            policy.reset()
+            return collector.rollout()
+        if collector is None:
+            policy.exploration = ExplorationSlice(policy.exploration, n_envs, functools.partial(_first_seed, seeds))
+            slices = split_batch(n_envs, collector_workers)
+            collector = make_multi_collector(
+                [functools.partial(rollout_env_slice, suite, task.task_id, rows, target_return, seeds, it)
+                 for rows in slices], policy, frames_per_batch=[len(rows) * horizon for rows in slices])
+            batches = iter(collector)
+        else:
+            collector.update_policy_weights_()
+        return next(batches)
+
     def step(it: int) -> dict:
-        seeds = episode_seeds(seed, task.task_id, "online", it, n_envs)
-        seed_episodes(env, seeds)
-        policy.exploration.set_seed(seeds[0])
-        policy.reset()
         adaptation.actor.eval()
-        data = collector.rollout()
+        data = collect(it)
         ok = episode_success(suite, data)  # bookkeeping
         buffer.extend(data)
         returns = data["next", "reward"].sum((-2, -1))
@@ -240,4 +269,12 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     try:
         return Stage(name, directory, cfg.lfo_iterations, cfg.checkpoint_interval, logger, progress).run(state, step)
     finally:
-        collector.shutdown(close_env=False)
+        if collector_workers == 1:
+            collector.shutdown(close_env=False)
+        elif collector is not None:
+            collector.shutdown()
+
+
+def _first_seed(seeds, iteration: int) -> int:
+    """The exploration seed of an iteration: its first env's seed (what the single-process path uses)."""
+    return seeds(iteration)[0]
