@@ -34,7 +34,7 @@ from benchmarks.common import DEFAULT_THREADS, machine_info, set_threads  # noqa
 BENCHMARKS = {"train_step": "benchmarks.train_step", "mfu": "benchmarks.mfu",
               "finetune": "benchmarks.finetune", "rollout": "benchmarks.rollout",
               "collection": "benchmarks.collection", "levers": "benchmarks.levers",
-              "ddp": "benchmarks.ddp"}
+              "ddp": "benchmarks.ddp", "multisync": "benchmarks.multisync"}
 #: fields every benchmark's JSON carries besides its own
 COMMON_FIELDS = ("seconds", "checks")
 
