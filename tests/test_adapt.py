@@ -93,16 +93,32 @@ def test_meta_lfo_resume_equals_uninterrupted(setup, tmp_path, monkeypatch):
     assert [h["loss"] for h in hist] == [h["loss"] for h in ref_hist]
 
 
-def test_meta_lfo_over_two_collector_workers_collects_the_single_process_episodes(setup, tmp_path):
-    """3 envs (1 greedy) split 2 + 1 over TorchRL's MultiSyncCollector: the env seeds and the
-    ε-greedy draws are those of one process, so everything random is equal exactly; the DT's
-    actions differ in the last bits only (its matmuls run on batches of 2 and 1 instead of 3)."""
+def test_meta_lfo_over_two_collector_workers_collects_the_single_process_episodes(setup, tmp_path, monkeypatch):
+    """3 envs (1 greedy) split 2 + 1 over TorchRL's MultiSyncCollector, interrupted in its second
+    iteration and resumed: the env seeds and the ε-greedy draws are those of one process, so
+    everything random is equal exactly; the DT's actions differ in the last bits only (its matmuls
+    run on batches of 2 and 1 instead of 3)."""
     suite, dataset, spec, backbone, hypernet = setup
     demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
     cfg = CFG.replace(lfo_iterations=2, lfo_episodes_per_iteration=3, lfo_greedy_episodes=1)
+    update, calls = Learner.update, {"n": 0}
+
+    def dying_update(self, batch):
+        calls["n"] += 1
+        if calls["n"] == cfg.lfo_updates_per_iteration + 1:  # the second iteration, after its rollouts
+            raise KeyboardInterrupt
+        return update(self, batch)
+
     runs = []
     for workers in (1, 2):
         adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
+        if workers > 1:
+            monkeypatch.setattr(Learner, "update", dying_update)
+            with pytest.raises(KeyboardInterrupt):
+                meta_lfo(adaptation, suite, TEST_TASK, demo, cfg, tmp_path / "2", seed=1, progress=False,
+                         collector_workers=2)
+            monkeypatch.setattr(Learner, "update", update)
+            adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
         out = meta_lfo(adaptation, suite, TEST_TASK, demo, cfg, tmp_path / str(workers), seed=1, progress=False,
                        collector_workers=workers)
         buffer = OnlineEpisodeBuffer(6, T)
