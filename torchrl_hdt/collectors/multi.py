@@ -199,7 +199,7 @@ def make_multi_collector(env_factories: Sequence[Callable], policy=None, *, fram
             list(env_factories), policy, policy_factory=None if policy_factories is None else list(policy_factories),
             frames_per_batch=list(frames_per_batch), total_frames=total_frames, cat_results=0,
             reset_at_each_iter=reset_at_each_iter, trust_policy=True, auto_register_policy_transforms=False,
-            num_sub_threads=1)
+            num_sub_threads=1, use_buffers=True)  # static specs: preallocated batches
 
 
 def rollout_env_slice(suite, task, rows: range, target_return: float,
