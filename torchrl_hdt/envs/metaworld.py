@@ -95,8 +95,11 @@ class _MetaWorldGym(gymnasium.Env):
     ``reset(seed=...)`` seeds."""
 
     def __init__(self, env_cls: type, variations: list, variation: int | None, max_episode_steps: int,
-                 reward_function_version: str):
-        self.env = env_cls(reward_function_version=reward_function_version)
+                 reward_function_version: str, render_mode: str | None = None, render_size: int = 240):
+        render = {} if render_mode is None else {"render_mode": render_mode, "width": render_size,
+                                                 "height": render_size, "camera_name": "corner"}
+        self.env = env_cls(reward_function_version=reward_function_version, **render)
+        self.render_mode = render_mode
         # metaworld truncates by itself at max_path_length (500 by default) and never terminates
         self.env.max_path_length = max_episode_steps
         self.variations = [_goal_observable(t) for t in variations]
@@ -126,6 +129,9 @@ class _MetaWorldGym(gymnasium.Env):
         info = {k: np.asarray(v, dtype=np.float32) for k, v in info.items()}
         info["success"] = info["success"].reshape(1) > 0
         return self._obs(obs), float(reward), terminated, truncated, info
+
+    def render(self):
+        return self.env.render()
 
     def close(self):
         self.env.close()
@@ -285,7 +291,7 @@ class MetaWorldSuite(Suite):
 
     def make_env(self, task: int | str | Task, seed: int | None = None, num_envs: int | None = None,
                  variation: int | None = None, max_episode_steps: int | None = None,
-                 **kwargs: Any) -> TransformedEnv:
+                 render_mode: str | None = None, render_size: int = 240, **kwargs: Any) -> TransformedEnv:
         """A TorchRL env of ``task`` (see the module docstring of :mod:`torchrl_hdt.envs.suite`).
 
         Args:
@@ -297,6 +303,9 @@ class MetaWorldSuite(Suite):
             variation: index of the goal variation to use at every reset (see :meth:`variations`);
                 ``None`` draws a new one at every reset.
             max_episode_steps: episode length, defaults to the suite's.
+            render_mode: gymnasium's ``render_mode`` (``"rgb_array"`` for videos, see
+                :mod:`torchrl_hdt.record.videos`; MuJoCo renders headless with ``MUJOCO_GL=egl``).
+            render_size: width and height of the rendered frames (metaworld's ``"corner"`` camera).
             **kwargs: forwarded to ``GymWrapper`` (e.g. ``device``).
 
         Raises:
@@ -310,7 +319,7 @@ class MetaWorldSuite(Suite):
         classes = bench.train_classes if task.split == "train" else bench.test_classes
         steps = max_episode_steps or self.max_episode_steps
         factory = functools.partial(_MetaWorldGym, classes[task.params["env_name"]], variations, variation,
-                                    steps, self.reward_function_version)
+                                    steps, self.reward_function_version, render_mode, render_size)
         return wrap_gym(factory, steps, num_envs, seed, **kwargs)
 
     def make_expert(self, task: int | str | Task) -> MetaWorldExpert:

@@ -257,7 +257,7 @@ class PointMazeSuite(Suite):
 
     def make_env(self, task: int | str | Task, seed: int | None = None, num_envs: int | None = None,
                  max_episode_steps: int | None = None, goal_observable: bool | None = None,
-                 **kwargs: Any) -> TransformedEnv:
+                 render_mode: str | None = None, render_size: int = 240, **kwargs: Any) -> TransformedEnv:
         """A TorchRL env of one task (see the module docstring for its keys).
 
         Args:
@@ -267,12 +267,15 @@ class PointMazeSuite(Suite):
                 :func:`~torchrl_hdt.envs.suite.wrap_gym`).
             max_episode_steps: episode length, defaults to the suite's.
             goal_observable: overrides the suite's choice for this env.
+            render_mode: gymnasium's ``render_mode`` (``"rgb_array"`` for videos, see
+                :mod:`torchrl_hdt.record.videos`; MuJoCo renders headless with ``MUJOCO_GL=egl``).
+            render_size: width and height of the rendered frames.
             **kwargs: forwarded to ``GymWrapper`` (e.g. ``device``).
         """
         start, goal = self._cells(task)
         steps = self.max_episode_steps if max_episode_steps is None else max_episode_steps
         observable = self.goal_observable if goal_observable is None else goal_observable
-        factory = functools.partial(_make_gym, start, goal, observable, steps)
+        factory = functools.partial(_make_gym, start, goal, observable, steps, render_mode, render_size)
         return wrap_gym(factory, steps, num_envs, seed, **kwargs)
 
     def make_expert(self, task: int | str | Task) -> PointMazeExpert:
@@ -297,8 +300,10 @@ class PointMazeSuite(Suite):
         return reward.sum(-1) > 5
 
 
-def _make_gym(start, goal, observable: bool, steps: int) -> gym.Env:
-    env = gym.make("PointMaze_Medium-v3", continuing_task=True, reset_target=False, max_episode_steps=steps)
+def _make_gym(start, goal, observable: bool, steps: int, render_mode: str | None = None,
+              render_size: int = 240) -> gym.Env:
+    render = {} if render_mode is None else {"render_mode": render_mode, "width": render_size, "height": render_size}
+    env = gym.make("PointMaze_Medium-v3", continuing_task=True, reset_target=False, max_episode_steps=steps, **render)
     # gymnasium-robotics writes the maze's MuJoCo XML to a new temporary file per env and never
     # deletes it; the model is loaded by now, so the file can go
     xml = getattr(env.unwrapped, "tmp_xml_file_path", None)

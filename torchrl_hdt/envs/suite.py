@@ -95,7 +95,9 @@ class Suite(abc.ABC):
     def make_env(self, task: int | str | Task, seed: int | None = None, num_envs: int | None = None,
                  **kwargs: Any):
         """A TorchRL env for ``task`` with the keys described in this module's docstring; with
-        ``num_envs``, a batch ``[num_envs]`` of them (see :func:`wrap_gym`)."""
+        ``num_envs``, a batch ``[num_envs]`` of them (see :func:`wrap_gym`). The built-in suites
+        also take ``render_mode="rgb_array"`` and ``render_size`` (one env renders frames, for
+        :mod:`torchrl_hdt.record.videos`)."""
 
     def env_factory(self, task: int | str | Task, seed: int | None = None, **kwargs: Any) -> Callable:
         """A picklable zero-argument callable making the env, for ``ParallelEnv`` / ``Collector``.
