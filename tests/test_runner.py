@@ -103,3 +103,14 @@ def test_reward_only_rule_never_reads_success(offline, tmp_path, monkeypatch):
         meta_lfo(prepare_adaptation(offline.spec, offline.backbone, offline.hypernet, demo), offline.suite,
                  TASK, demo, cfg.replace(**rule_settings("success", 2)), tmp_path / "s", env=env, progress=False)
     env.close()
+
+
+def test_videos_and_key_frames_before_and_after_adaptation(offline, tmp_path):
+    (r,) = run_adaptation(offline, CFG, "meta-il", [TASK], [0], tmp_path, progress=False, videos=1)
+    videos = sorted(p.stem for p in (tmp_path / "logs" / "videos").iterdir())
+    assert videos == [f"meta-il-{TASK}-seed0-after_0", f"meta-il-{TASK}-seed0-before_0"]
+    frames = {w: torch.load(tmp_path / TASK / "seed0" / f"frames-{w}.pt") for w in ("before", "after")}
+    assert all(f.shape[:2] == (1, 6) and f.shape[-1] == 3 and f.dtype == torch.uint8 for f in frames.values())
+    assert list((tmp_path / "logs" / "scalars").rglob("*.csv"))  # the default CSV logger got the stage's metrics
+    with pytest.raises(ValueError, match="videos must be an integer >= 0"):
+        run_adaptation(offline, CFG, "no-ft", [TASK], [0], tmp_path / "bad", videos=-1)

@@ -4,7 +4,11 @@
   method (paper Fig. 3 c), or meta-IL greedy success against adapter updates (Fig. 3 b);
 * :func:`plot_per_task`: per-task success after meta-LfO, one bar per method;
 * :func:`generated_adapters` and :func:`plot_tsne`: the hypernetwork's generated adapter weights of
-  every task embedded with t-SNE (the appendix figure), coloured by split.
+  every task embedded with t-SNE (the appendix figure), coloured by split;
+* :func:`plot_key_frames`: the environment visualisation, key frames of each method's episode on a
+  few test tasks (e.g. HDT vs HDT-Rand after meta-LfO), from the frames
+  :func:`~torchrl_hdt.record.videos.record_episodes` returns (the runner keeps them as
+  ``frames-after.pt`` beside each ``result.json`` when asked for videos).
 
 Every function writes a PNG and returns its path; matplotlib runs headless (Agg).
 """
@@ -21,16 +25,16 @@ from tensordict import TensorDictBase
 from torchrl_hdt.device import module_device
 from torchrl_hdt.train.runner import TaskResult
 
-__all__ = ["plot_curves", "plot_per_task", "generated_adapters", "plot_tsne"]
+__all__ = ["plot_curves", "plot_per_task", "generated_adapters", "plot_tsne", "plot_key_frames"]
 
 
-def _figure(size=(7, 4.5)):
+def _figure(size=(7, 4.5), *grid, **kwargs):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    return plt, *plt.subplots(figsize=size)
+    return plt, *plt.subplots(*grid, figsize=size, **kwargs)
 
 
 def _save(plt, fig, path: str | Path) -> Path:
@@ -136,3 +140,45 @@ def plot_tsne(weights: dict[str, torch.Tensor], splits: dict[str, str], path: st
     ax.set_xticks([])
     ax.set_yticks([])
     return _save(plt, fig, path), {"spread": round(spread, 4), "tasks": len(names)}
+
+
+def plot_key_frames(frames: dict[str, dict[str, torch.Tensor]], path: str | Path, title: str = "") -> Path:
+    """One row per (task, method), one column per key frame: ``frames[method][task]`` is a uint8
+    ``[n, H, W, 3]`` tensor (e.g. :func:`~torchrl_hdt.record.videos.key_frames` of one episode);
+    every method must show the same tasks with the same number of frames.
+
+    Examples:
+        >>> import tempfile
+        >>> tiny = {m: {t: torch.randint(0, 255, (3, 8, 8, 3), dtype=torch.uint8) for t in ("a", "b")}
+        ...         for m in ("HDT", "HDT-Rand")}
+        >>> plot_key_frames(tiny, Path(tempfile.mkdtemp()) / "frames.png").stat().st_size > 0
+        True
+    """
+    if not frames or not all(frames.values()):
+        raise ValueError("frames must map at least one method to {task: frames}")
+    methods = list(frames)
+    tasks = list(frames[methods[0]])
+    n = None
+    for m in methods:
+        if list(frames[m]) != tasks:
+            raise ValueError(f"every method must show the tasks {tasks}; {m!r} shows {list(frames[m])}")
+        for t, f in frames[m].items():
+            if f.dim() != 4 or f.shape[-1] not in (1, 3) or (n is not None and f.shape[0] != n):
+                raise ValueError(f"frames[{m!r}][{t!r}] must be [n, H, W, 3] with the same n everywhere, "
+                                 f"got shape {list(f.shape)}")
+            n = f.shape[0]
+    rows = [(t, m) for t in tasks for m in methods]
+    plt, fig, axes = _figure((1.6 * n + 1.2, 1.6 * len(rows) + 0.4), len(rows), n, squeeze=False)
+    for r, (t, m) in enumerate(rows):
+        for c in range(n):
+            ax = axes[r][c]
+            ax.imshow(frames[m][t][c].cpu().numpy())
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c == 0:
+                ax.set_ylabel(f"{t}\n{m}", fontsize=8)
+            if r == 0:
+                ax.set_title(f"frame {c + 1}/{n}", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(plt, fig, path)

@@ -7,7 +7,13 @@ actions only in meta-IL), conditions on its return, builds what the method fine-
 evaluates again; every episode's seed comes from
 :func:`~torchrl_hdt.train.protocol.episode_seeds`. Each (task, seed) result is written atomically
 to ``<out_dir>/<task>/seed<seed>/result.json`` as soon as it is done, so an interrupted run
-resumes at the next one.
+resumes at the next one. Stage metrics go to a TorchRL logger (``logger="csv"`` by default:
+``<out_dir>/logs/``, see :func:`~torchrl_hdt.record.loggers.make_logger`); with ``videos=N``, N
+greedy episodes before and after adaptation (before only for ``"no-ft"``) are recorded (:mod:`torchrl_hdt.record.videos`) as
+videos ``<setting>-<task>-seed<seed>-before_<i>`` / ``-after_<i>`` of that logger (seeded as the
+greedy evaluation's episodes), and their key
+frames as ``frames-before.pt`` / ``frames-after.pt`` (uint8 ``[N, 6, H, W, 3]``) beside
+``result.json`` (for :func:`~torchrl_hdt.train.figures.plot_key_frames`).
 
 Settings:
 
@@ -37,6 +43,8 @@ from torchrl_hdt.baselines.offline import BaselineOffline
 from torchrl_hdt.collectors.online import make_rollout_env
 from torchrl_hdt.data.dataset import read_json, write_json
 from torchrl_hdt.envs.suite import Suite, Task
+from torchrl_hdt.record.loggers import flat_hparams, resolve_logger
+from torchrl_hdt.record.videos import key_frames, record_episodes
 from torchrl_hdt.train.adapt import Adaptation, demo_without_actions, meta_il, meta_lfo, prepare_adaptation
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import barrier, world
@@ -135,8 +143,8 @@ def _read_result(path: Path, setting: str) -> TaskResult:
 
 
 def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, setting: str, tasks: Sequence[str | Task],
-                   seeds: Sequence[int], out_dir: str | Path, init: str = "hypernet", logger=None,
-                   progress: bool = True, il_curve: Sequence[int] = ()) -> list[TaskResult]:
+                   seeds: Sequence[int], out_dir: str | Path, init: str = "hypernet", logger="csv",
+                   progress: bool = True, il_curve: Sequence[int] = (), videos: int = 0) -> list[TaskResult]:
     """Adapts ``offline``'s model to every task and seed (see the module docstring).
 
     Args:
@@ -149,12 +157,22 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
         out_dir: results go to ``<out_dir>/<task>/seed<seed>/`` (see :func:`adaptation_dir` for
             a directory named by the settings).
         init: ``"hypernet"`` (HDT) or ``"random"`` (HDT-Rand) adapters.
+        logger: a TorchRL logger, a kind for :func:`~torchrl_hdt.record.loggers.make_logger`
+            (``"csv"``, ``"tensorboard"``, ``"wandb"``, ``"mlflow"``: built under
+            ``<out_dir>/logs`` with the config, setting and init as hparams), or ``None``.
+        progress: show tqdm progress bars.
         il_curve: meta-IL update counts below ``cfg.il_iterations`` at which to evaluate too.
+        videos: greedy episodes to record before and after adaptation per (task, seed) (0: none;
+            DT-based methods only; rendering needs ``MUJOCO_GL=egl`` or ``osmesa``).
 
     Returns:
         one :class:`TaskResult` per (task, seed), task-major.
     """
     _check(setting, init, seeds)
+    if not isinstance(videos, int) or videos < 0:
+        raise ValueError(f"videos must be an integer >= 0, got {videos!r}")
+    if videos and isinstance(offline, BaselineOffline):
+        raise ValueError(f"videos are recorded for the DT-based methods only, not {offline.spec.algorithm}")
     prepare = _preparer(offline, cfg, setting, init)
     suite, out_dir = offline.suite, Path(out_dir)
     tasks = [suite.task(t) for t in tasks]
@@ -165,6 +183,8 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
     rank, world_size = world()  # under torchrun the ranks share the (task, seed) pairs
     if rank > 0:  # rank 0 logs and shows progress for the group
         logger, progress = None, False
+    logger = resolve_logger(logger, out_dir, "logs", hparams={**flat_hparams(cfg), "setting": setting, "init": init}) \
+        if isinstance(logger, str) else logger
     results, index = [], -1
     for task in tasks:
         demo = offline.dataset.demos(task.name)[0]
@@ -192,8 +212,18 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
                 return adaptation.evaluate(task, target, eval_env, episode_seeds(seed, task.task_id, stage, iteration,
                                                                                  n_eval))
 
+            def record(when: str) -> None:
+                if videos:
+                    frames = record_episodes(suite, task, adaptation.adaptation.actor, target, logger,
+                                             f"{setting}-{task.name}-seed{seed}-{when}",
+                                             episode_seeds(seed, task.task_id, f"eval-{when}", 0, videos),
+                                             context=cfg.context, autocast=cfg.autocast)
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    torch.save(key_frames(frames, 6).clone(), path.parent / f"frames-{when}.pt")
+
             try:
                 before, curve, first = greedy("eval-before"), [], None
+                record("before")
                 if setting == "no-ft":
                     after = before
                 elif setting == "meta-il":
@@ -215,6 +245,8 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
                     history = lfo["history"]
                     first = first_success([h["success"] or [] for h in history])
                     curve = [(h["episodes"], h["success_rate"]) for h in history]
+                if setting != "no-ft":  # no-ft's "after" is its "before"
+                    record("after")
             except KeyboardInterrupt as e:
                 raise KeyboardInterrupt(f"{setting} of task {task.name} seed {seed}: "
                                         f"{e or 'stopped while evaluating'}") from None
