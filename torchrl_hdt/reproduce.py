@@ -40,6 +40,7 @@ from torchrl_hdt.envs.suite import Suite, available_suites, get_suite
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
+from torchrl_hdt.record.loggers import make_logger
 from torchrl_hdt.train.adapt import demo_without_actions
 from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
 from torchrl_hdt.train.distributed import is_main
@@ -162,9 +163,7 @@ def _compare(args, p: Plan) -> dict:
     split_of = {t.name: s for s, ts in splits.items() for t in ts}
     name = root.name
     out = root / f"results-{args.split}"
-    from torchrl.record.loggers.csv import CSVLogger
-
-    logger = CSVLogger(exp_name="logs", log_dir=str(root))
+    logger = make_logger("csv", root, "logs")
     progress = not args.quiet
     rows, per_task_tables, lfo_curves, il_curves, raw = [], {}, {}, {}, {}
     timing, adapt_seconds, train_evaluated = {}, {}, {}

@@ -21,6 +21,7 @@ from torchrl_hdt.device import resolve_device
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.presets import build_model, get_preset
+from torchrl_hdt.record.loggers import resolve_logger
 from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
 from torchrl_hdt.train.distributed import barrier, init_distributed, is_main, local_device
 from torchrl_hdt.train.hypernet import train_hypernetwork
@@ -176,7 +177,7 @@ def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_t
 
 
 def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
-                workers: int = 2, seed: int = 0, logger=None, train_hypernet: bool = True,
+                workers: int = 2, seed: int = 0, logger="csv", train_hypernet: bool = True,
                 progress: bool = True, suite_kwargs: dict | None = None) -> Offline:
     """Collects (or resumes) the expert data and verifies it (sizes and hashes: a damaged task is an
     error naming it and the command that recollects it), builds ``cfg.model``, pre-trains the DT
@@ -189,11 +190,15 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     DT) share one pre-trained DT, and a changed setting trains anew.
 
     ``suite_kwargs`` (e.g. ``{"max_episode_steps": 100}``) build the suite, for the data and the
-    online episodes alike."""
+    online episodes alike. ``logger``: a TorchRL logger, ``None``, or a kind for
+    :func:`~torchrl_hdt.record.loggers.make_logger` (``"csv"``, the default, ``"tensorboard"``,
+    ``"wandb"``, ``"mlflow"``), built under ``<run_dir>/logs`` with ``cfg`` as hparams."""
     suite_kwargs = dict(suite_kwargs or {})
     suite = get_suite(suite_name, **suite_kwargs)
     device = local_device(resolve_device(cfg.device))  # an absent GPU is refused before any work
     init_distributed(device)  # under torchrun: data-parallel offline stages (distributed.py)
+    if isinstance(logger, str):  # rank 0 logs for the group
+        logger = resolve_logger(logger, run_dir, "logs", hparams=cfg) if is_main() else None
     if is_main():
         collect(suite_name, data_dir, episodes=cfg.episodes_per_task, demos=cfg.demos_per_task,
                 noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
