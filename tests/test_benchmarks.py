@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import run as runner
-from benchmarks.common import check, interleaved, ratio
+from hdt_benchmarks import run as runner
+from hdt_benchmarks.common import check, interleaved, ratio
+from hdt_benchmarks.train_step import NO_PEER, has_peer
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -19,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory) -> dict:
     saved = tmp_path_factory.mktemp("bench") / "smoke.json"
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--smoke", "--json", "--save",
+    proc = subprocess.run([sys.executable, "-m", "hdt_benchmarks.run", "--smoke", "--json", "--save",
                            str(saved)], cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout)
@@ -59,8 +60,11 @@ def test_smoke_figures_are_finite_and_checks_consistent(smoke):
         for c in res["checks"]:
             n_checks += 1
             assert set(c) == {"metric", "value", "target", "op", "pass", "skipped"}, (name, c)
-            if c["skipped"]:  # only the bf16 peer, and only where bf16 is not fast
-                assert not smoke["machine"]["bf16_is_fast"] and "bf16" in c["metric"], c
+            if c["skipped"]:  # the peers without transformers; else only the bf16 peer where bf16 is not fast
+                if c["skipped"] != NO_PEER:
+                    assert not smoke["machine"]["bf16_is_fast"] and "bf16" in c["metric"], c
+                else:
+                    assert not has_peer() and "peer" in c["metric"], c
                 assert c["value"] is None and c["pass"] is None
                 continue
             assert math.isfinite(c["value"]) and c["value"] >= 0, (name, c)
@@ -91,6 +95,7 @@ def test_smoke_measures_what_it_says(smoke):
     assert b["mfu"]["flops_per_step"] <= b["mfu"]["dense_flops_per_step"] * 1.5
     for row in b["train_step"]["sizes"].values():
         expected = set(b["train_step"]["variants"]) - (set() if row["bf16"] else {"peer_bf16"})
+        expected -= set() if has_peer() else {"peer_fp32", "peer_bf16"}
         assert set(row["seq_per_s"]) == expected
     assert b["mfu"]["peak"] == ("bf16" if smoke["machine"]["bf16_is_fast"] else "fp32")
     for row in b["rollout"]["suites"].values():
@@ -105,6 +110,21 @@ def test_table_lists_every_check(smoke):
             assert c["metric"] in text
     levers = runner.levers_table(smoke["benchmarks"]["levers"])
     assert "fused_adamw" in levers and "hypernet_first_conv_once" in levers
+
+
+def test_train_step_without_transformers_skips_the_peer(monkeypatch):
+    """The test extra has no transformers: the DTActor peer and its checks are skipped, ours still run."""
+    from hdt_benchmarks import train_step
+
+    monkeypatch.setitem(sys.modules, "transformers", None)  # import transformers now fails
+    assert not has_peer()
+    res = train_step.run(smoke=True)
+    for row in res["sizes"].values():
+        assert set(row["seq_per_s"]) == {"ours_fp32", "ours_eager", "ours_best"} and row["params_peer"] is None
+        assert row["best_vs_ours_fp32"] > 0
+    peer_checks = [c for c in res["checks"] if "peer" in c["metric"]]
+    assert len(peer_checks) == 4 and all(c["skipped"] == NO_PEER and c["pass"] is None for c in peer_checks)
+    assert NO_PEER in runner.table({"train_step": res})
 
 
 def test_unknown_benchmark_is_refused(capsys):
@@ -138,7 +158,8 @@ def test_check_ops():
 def test_gpu_check_code_path_runs_tiny_on_the_cpu():
     """The GPU check's every step (matmul peak, both training steps, MFU, real pre-training) on
     tiny sizes; its numbers mean nothing here, its code must run where a GPU is lent."""
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.gpu_check", "--smoke", "--device", "cpu"], cwd=ROOT,
+    pytest.importorskip("transformers")  # its peer is TorchRL's DTActor (the bench extra)
+    proc = subprocess.run([sys.executable, "-m", "hdt_benchmarks.gpu_check", "--smoke", "--device", "cpu"], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout)

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from benchmarks.levers import per_layer_encode
+from hdt_benchmarks.levers import per_layer_encode
 from conftest import make_demo, make_window
 from torchrl_hdt.modules import DecisionTransformer, HyperNetwork, make_hdt_actor
 

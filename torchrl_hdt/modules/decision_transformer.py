@@ -16,7 +16,7 @@ with tensors in and out:
 There is no Python-level per-token work: the whole window goes through each block as one batched
 tensor, so ``torch.autocast("cpu", torch.bfloat16)`` runs every matmul on bf16 kernels (AMX).
 
-Speed choices, each measured on a 2-core CPU (``benchmarks/``, ``BENCHMARKS.md``); none changes
+Speed choices, each measured on a 2-core CPU (``hdt_benchmarks/``, ``BENCHMARKS.md``); none changes
 the function computed, only float rounding and which (equally distributed) dropout masks are drawn:
 
 * the last block computes queries, projections and MLP for the state tokens only (the only

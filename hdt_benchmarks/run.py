@@ -2,14 +2,14 @@
 
 Usage (from the repository root)::
 
-    python -m benchmarks.run                      # everything, a table
-    python -m benchmarks.run --json               # one machine-readable JSON object on stdout
-    python -m benchmarks.run --only train_step,mfu
-    python -m benchmarks.run --smoke --json       # one tiny iteration of everything (CI)
-    python -m benchmarks.run --save bench.json    # the table, and the JSON object into a file
+    python -m hdt_benchmarks.run                      # everything, a table
+    python -m hdt_benchmarks.run --json               # one machine-readable JSON object on stdout
+    python -m hdt_benchmarks.run --only train_step,mfu
+    python -m hdt_benchmarks.run --smoke --json       # one tiny iteration of everything (CI)
+    python -m hdt_benchmarks.run --save bench.json    # the table, and the JSON object into a file
 
 Every figure is a ratio between two things measured in the same run on the same machine (see
-:mod:`benchmarks.common`); absolute rates are reported beside them for context only.
+:mod:`hdt_benchmarks.common`); absolute rates are reported beside them for context only.
 Needs the ``bench`` extra (``pip install -e .[bench]``: Hugging Face ``transformers``, for
 TorchRL's ``DTActor``).
 """
@@ -23,16 +23,16 @@ import sys
 import time
 import traceback
 
-if __package__ in (None, ""):  # ``python benchmarks/run.py``
+if __package__ in (None, ""):  # ``python hdt_benchmarks/run.py``
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmarks.common import DEFAULT_THREADS, machine_info, set_threads  # noqa: E402
+from hdt_benchmarks.common import DEFAULT_THREADS, machine_info, set_threads  # noqa: E402
 
 #: runner name -> module; the order they run in
-BENCHMARKS = {"train_step": "benchmarks.train_step", "mfu": "benchmarks.mfu",
-              "finetune": "benchmarks.finetune", "rollout": "benchmarks.rollout",
-              "collection": "benchmarks.collection", "levers": "benchmarks.levers",
-              "ddp": "benchmarks.ddp"}
+BENCHMARKS = {"train_step": "hdt_benchmarks.train_step", "mfu": "hdt_benchmarks.mfu",
+              "finetune": "hdt_benchmarks.finetune", "rollout": "hdt_benchmarks.rollout",
+              "collection": "hdt_benchmarks.collection", "levers": "hdt_benchmarks.levers",
+              "ddp": "hdt_benchmarks.ddp"}
 #: fields every benchmark's JSON carries besides its own
 COMMON_FIELDS = ("seconds", "checks")
 
@@ -76,7 +76,7 @@ def levers_table(res: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m hdt_benchmarks.run", description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--only", default=None,
                         help=f"comma-separated benchmarks to run (default: all of {', '.join(BENCHMARKS)})")
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
             res, ok = {"error": traceback.format_exc(), "checks": []}, False
         res["seconds"] = time.perf_counter() - start
         results[name] = res
-        out = {"command": "python -m benchmarks.run " + " ".join(argv if argv is not None else sys.argv[1:]),
+        out = {"command": "python -m hdt_benchmarks.run " + " ".join(argv if argv is not None else sys.argv[1:]),
                "smoke": args.smoke, "machine": machine_info(), "benchmarks": results,
                "all_pass": ok and all(c["pass"] for r in results.values() for c in r["checks"]
                                       if not c.get("skipped"))}

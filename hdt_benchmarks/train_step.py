@@ -12,7 +12,7 @@ Our DT sees the windows the multi-task sampler makes (ends drawn uniformly in 20
 so some are left-padded and the padding mask is on); ``DTActor`` has no padding mask and sees the
 same windows without it.
 
-Contenders, all timed round-robin in the same run (see :mod:`benchmarks.common`):
+Contenders, all timed round-robin in the same run (see :mod:`hdt_benchmarks.common`):
 
 * ``peer_fp32``: ``DTActor`` as users run it: fp32, ``torch.optim.AdamW`` defaults;
 * ``peer_bf16``: the same under ``torch.autocast("cpu", torch.bfloat16)`` (AMX): its best;
@@ -25,6 +25,9 @@ On a CPU without native bf16 (no AMX / AVX512-BF16) bf16 autocast is slower than
 two orders of magnitude, so there ``peer_bf16`` is skipped (it is not the peer's best; its fp32
 is), ``ours_eager`` / ``ours_best`` run in fp32, and the ``vs_peer_bf16`` check says "skipped".
 
+Without Hugging Face ``transformers`` (the ``bench`` extra) the ``DTActor`` peer cannot be built:
+both peers are skipped, and so are their checks (``NO_PEER``).
+
 The loss check trains copies of one model on one fixed batch (dropout off, so the runs are
 deterministic) with ``ours_fp32`` and ``ours_best`` for a few steps and reports the largest
 relative difference of their losses.
@@ -32,12 +35,13 @@ relative difference of their losses.
 from __future__ import annotations
 
 import copy
+import importlib.util
 from typing import Callable
 
 import torch
 from torch.nn import functional as F
 
-from benchmarks.common import check, interleaved, median, ratio
+from hdt_benchmarks.common import check, interleaved, median, ratio
 from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "train_step"
@@ -55,6 +59,12 @@ SIZE_FIELDS = ("embed_dim", "n_layers", "n_heads", "batch", "bf16", "seq_per_s",
                "vs_peer_bf16", "best_vs_ours_fp32", "eager_vs_ours_fp32", "compile_speedup",
                "params_ours", "params_peer")
 NO_BF16 = "no native bf16 on this CPU (bf16 autocast is slower than fp32 here)"
+NO_PEER = "no transformers (pip install 'torchrl_hdt[bench]'): TorchRL's DTActor peer not built"
+
+
+def has_peer() -> bool:
+    """Whether TorchRL's ``DTActor`` (HF GPT2 inside) can be built here."""
+    return importlib.util.find_spec("transformers") is not None
 
 
 def make_batch(batch: int, context: int = CONTEXT, episode: int = EPISODE, seed: int = 0) -> dict:
@@ -131,25 +141,28 @@ def make_step(model, loss_fn: Callable, batch: dict, bf16: bool, fused: bool = F
 def variant_steps(size: dict, batch: dict, bf16: bool, dropout: float = 0.1,
                   backend: str = "inductor", seed: int = 0
                   ) -> tuple[dict[str, Callable], tuple[int, int]]:
-    """The contenders' training steps (``peer_bf16`` only where ``bf16``)."""
+    """The contenders' training steps (``peer_bf16`` only where ``bf16``, no peer without
+    ``transformers``); the parameter counts of ours and the peer (``None`` without it)."""
     torch.manual_seed(seed)
     dims = (size["embed_dim"], size["n_layers"], size["n_heads"])
-    peer, ours = make_peer(*dims, dropout), make_ours(*dims, dropout)
-    variants = [v for v in VARIANTS if bf16 or v != "peer_bf16"]
+    peer = make_peer(*dims, dropout) if has_peer() else None
+    ours = make_ours(*dims, dropout)
+    variants = [v for v in VARIANTS if (bf16 or v != "peer_bf16") and (peer is not None or not v.startswith("peer"))]
     models = {name: copy.deepcopy(peer if name.startswith("peer") else ours) for name in variants}
     for m in models.values():
         m.train()
     steps = {
-        "peer_fp32": make_step(models["peer_fp32"], peer_loss, batch, bf16=False),
         "ours_fp32": make_step(models["ours_fp32"], ours_loss, batch, bf16=False),
         "ours_eager": make_step(models["ours_eager"], ours_loss, batch, bf16=bf16, fused=True),
         "ours_best": make_step(models["ours_best"], ours_loss, batch, bf16=bf16, fused=True,
                                compile=True, backend=backend),
     }
-    if bf16:
+    if peer is not None:
+        steps["peer_fp32"] = make_step(models["peer_fp32"], peer_loss, batch, bf16=False)
+    if peer is not None and bf16:
         steps["peer_bf16"] = make_step(models["peer_bf16"], peer_loss, batch, bf16=True)
     return ({v: steps[v] for v in variants},
-            (sum(p.numel() for p in ours.parameters()), sum(p.numel() for p in peer.parameters())))
+            (sum(p.numel() for p in ours.parameters()), None if peer is None else sum(p.numel() for p in peer.parameters())))
 
 
 def loss_match(size: dict, steps: int, backend: str, bf16: bool) -> float:
@@ -180,16 +193,16 @@ def run(smoke: bool = False, repeats: int | None = None) -> dict:
         times = interleaved(steps, repeats, warmup=1 if smoke else 3)
         b = size["batch"]
         row = {**size, "bf16": bf16, "seq_per_s": {k: b / median(v) for k, v in times.items()},
-               "vs_peer_fp32": ratio(times["peer_fp32"], times["ours_best"]),
-               "vs_peer_bf16": ratio(times["peer_bf16"], times["ours_best"]) if bf16 else None,
+               "vs_peer_fp32": ratio(times["peer_fp32"], times["ours_best"]) if "peer_fp32" in times else None,
+               "vs_peer_bf16": ratio(times["peer_bf16"], times["ours_best"]) if "peer_bf16" in times else None,
                "best_vs_ours_fp32": ratio(times["ours_fp32"], times["ours_best"]),
                "eager_vs_ours_fp32": ratio(times["ours_fp32"], times["ours_eager"]),
                "compile_speedup": ratio(times["ours_eager"], times["ours_best"]),
                "params_ours": n_ours, "params_peer": n_peer}
         out_sizes[size_name] = row
         for key, target in TARGETS.items():
-            checks.append(check(f"{size_name}: ours/{key.removeprefix('vs_')} seq/s", row[key], target,
-                                skipped=NO_BF16 if row[key] is None else None))
+            why = None if row[key] is not None else NO_PEER if not has_peer() else NO_BF16
+            checks.append(check(f"{size_name}: ours/{key.removeprefix('vs_')} seq/s", row[key], target, skipped=why))
         loss_diffs.append(loss_match(size, 2 if smoke else 10, backend, bf16))
     loss_diff = max(loss_diffs)
     checks.append(check("loss |best-fp32|/fp32 (rel.)", loss_diff, LOSS_RTOL, "<="))

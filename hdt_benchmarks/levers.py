@@ -1,4 +1,4 @@
-"""The levers behind :mod:`benchmarks.train_step`'s numbers, each measured on its own.
+"""The levers behind :mod:`hdt_benchmarks.train_step`'s numbers, each measured on its own.
 
 For each size (``small``: 128 / 3 / 1, batch 256; ``paper``: 512 / 4 / 8, batch 64), a training
 step of our DT in our eager training configuration (bf16 autocast where bf16 is fast, fused AdamW,
@@ -25,7 +25,7 @@ as written in the module (the first convolution once, the layer embedding's term
 of the mask) vs :func:`per_layer_encode`, eq. 3 as the paper writes it (the layer embedding added
 to every token, both convolutions once per layer).
 
-``bf16 autocast`` and ``torch.compile`` are in :mod:`benchmarks.train_step`
+``bf16 autocast`` and ``torch.compile`` are in :mod:`hdt_benchmarks.train_step`
 (``eager_vs_ours_fp32``, ``compile_speedup``).
 """
 from __future__ import annotations
@@ -36,8 +36,8 @@ import copy
 import torch
 from torch.nn import functional as F
 
-from benchmarks import train_step as ts
-from benchmarks.common import interleaved, median, ratio
+from hdt_benchmarks import train_step as ts
+from hdt_benchmarks.common import interleaved, median, ratio
 from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "levers"

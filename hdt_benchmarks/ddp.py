@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 
-from benchmarks.common import check, median, ratio
+from hdt_benchmarks.common import check, median, ratio
 
 NAME = "ddp"
 FIELDS = ("size", "updates", "windows_per_s", "ddp_vs_single_1t", "ddp_vs_single_2t", "checks")
@@ -66,10 +66,10 @@ def worker(size: str, updates: int, threads: int) -> None:
 
 def _launch(size: str, updates: int, procs: int, threads: int) -> float:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads))
-    cmd = [sys.executable, "-m", "benchmarks.ddp", size, str(updates), str(threads)]
+    cmd = [sys.executable, "-m", "hdt_benchmarks.ddp", size, str(updates), str(threads)]
     if procs > 1:
         cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(procs),
-               "-m", "benchmarks.ddp", size, str(updates), str(threads)]
+               "-m", "hdt_benchmarks.ddp", size, str(updates), str(threads)]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800, check=True).stdout
     return json.loads(out.strip().splitlines()[-1])["seconds"]
 

@@ -20,8 +20,8 @@ import multiprocessing as mp
 
 import torch
 
-from benchmarks import train_step as ts
-from benchmarks.common import check, interleaved, median, ratio, set_threads
+from hdt_benchmarks import train_step as ts
+from hdt_benchmarks.common import check, interleaved, median, ratio, set_threads
 from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "finetune"

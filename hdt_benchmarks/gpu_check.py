@@ -1,14 +1,14 @@
 """The GPU check: paper-size training on one GPU against TorchRL's ``DTActor``, MFU, and a few
 hundred updates of real ML45 pre-training; meant to take under 8 minutes (not yet timed on a GPU).
 
-    python -m benchmarks.gpu_check --save gpu.json          # on a machine with a CUDA GPU
-    python -m benchmarks.gpu_check --smoke --device cpu     # the same code path, tiny, on a CPU
+    python -m hdt_benchmarks.gpu_check --save gpu.json          # on a machine with a CUDA GPU
+    python -m hdt_benchmarks.gpu_check --smoke --device cpu     # the same code path, tiny, on a CPU
 
 1. The card's bf16 matmul rate (``8192³``, the MFU's peak) and its fp32 rate.
 2. One training step at the paper size (DT 512 / 4 / 8, K = 20, Meta-World sizes) on the paper's
    batch (45 tasks x 16 windows = 720), timed round-robin with CUDA synchronisation:
    ``ours``: our DT under bf16 autocast, fused AdamW, ``torch.compile``; ``peer``: TorchRL's
-   ``DTActor`` (GPT2) under the same bf16 autocast, AdamW (:mod:`benchmarks.train_step`'s models).
+   ``DTActor`` (GPT2) under the same bf16 autocast, AdamW (:mod:`hdt_benchmarks.train_step`'s models).
    ``ours / peer`` windows/s (target >= 3), and MFU = the step's counted matmul FLOPs per second /
    the bf16 matmul rate (target >= 0.40).
 3. Real pre-training: ML45 expert data (``--episodes`` per training task, collected with
@@ -25,9 +25,9 @@ import time
 
 import torch
 
-from benchmarks import train_step as ts
-from benchmarks.common import check, machine_info, median
-from benchmarks.mfu import count_step_flops
+from hdt_benchmarks import train_step as ts
+from hdt_benchmarks.common import check, machine_info, median
+from hdt_benchmarks.mfu import count_step_flops
 
 PAPER = dict(embed_dim=512, n_layers=4, n_heads=8, batch=720)
 SMOKE = dict(embed_dim=32, n_layers=1, n_heads=1, batch=8)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 
-from benchmarks.common import check, median, ratio
+from hdt_benchmarks.common import check, median, ratio
 
 NAME = "collection"
 TARGET = 1.7

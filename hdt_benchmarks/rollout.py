@@ -31,7 +31,7 @@ import contextlib
 import torch
 from tensordict import TensorDict
 
-from benchmarks.common import check, interleaved, median, ratio
+from hdt_benchmarks.common import check, interleaved, median, ratio
 from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "rollout"

@@ -8,7 +8,7 @@
   DT's last block skips the queries, projections and MLP of the tokens whose outputs nobody reads,
   so this count is below the dense ``6 x params x tokens`` estimate, which is reported beside it
   (``dense_flops_per_step``: every matmul at every token, plus attention);
-* the step is :mod:`benchmarks.train_step`'s ``ours_best`` (bf16 autocast where bf16 is fast,
+* the step is :mod:`hdt_benchmarks.train_step`'s ``ours_best`` (bf16 autocast where bf16 is fast,
   fused AdamW, ``torch.compile``), batch 64, dropout 0.1;
 * the peak is the runner's own ``4096 x 4096`` matmul in the step's precision (bf16 on AMX: the
   issue's definition; fp32 on a CPU without native bf16, where bf16 matmuls are far slower than
@@ -21,8 +21,8 @@ from __future__ import annotations
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from benchmarks import train_step as ts
-from benchmarks.common import check, interleaved, median
+from hdt_benchmarks import train_step as ts
+from hdt_benchmarks.common import check, interleaved, median
 from torchrl_hdt.precision import bf16_is_fast
 
 NAME = "mfu"
