@@ -77,6 +77,8 @@ def test_bad_exports_and_files_are_refused(tmp_path):
 
 def test_cli_prints_the_metadata(tmp_path, capsys):
     path = export_policy(adapted(SPECS["ia3"]), SPECS["ia3"], 6, 2, tmp_path / "p.safetensors")
-    meta = main([str(path)])
-    assert json.loads(capsys.readouterr().out) == meta and meta["spec"]["adapter"]["kind"] == "ia3"
+    main([str(path)])
+    meta = json.loads(capsys.readouterr().out)
+    assert {k: v for k, v in meta.items() if k != "parameters"} == load_metadata(path)
+    assert meta["spec"]["adapter"]["kind"] == "ia3"
     assert meta["parameters"] == sum(p.numel() for p in load_policy(path).parameters())

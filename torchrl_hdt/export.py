@@ -142,7 +142,7 @@ def load_policy(path: str | Path, device: Any = "cpu", rollout: bool = False) ->
     return actor
 
 
-def main(argv: Sequence[str] | None = None) -> dict:
+def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Print the metadata of a policy written by torchrl_hdt.export.")
     parser.add_argument("path", help="the .safetensors file")
     args = parser.parse_args(argv)
@@ -153,7 +153,6 @@ def main(argv: Sequence[str] | None = None) -> dict:
         parser.error(str(e))
     meta["parameters"] = sum(p.numel() for p in policy.parameters())
     print(json.dumps(meta, indent=1))
-    return meta
 
 
 if __name__ == "__main__":
