@@ -173,3 +173,14 @@ def test_expert_report():
     assert clean["split"] == "train" and clean["success_rate"] == 1.0
     assert clean["mean_return"] > 300 and clean["mean_success_steps"] > 5
     assert noisy["mean_return"] != clean["mean_return"]
+
+
+def test_a_rendered_env_gives_frames(suite):
+    """``render_mode="rgb_array"`` (the videos' env): metaworld's corner camera at the asked size."""
+    from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
+    from torchrl_hdt.record.videos import record_episodes
+
+    actor = make_dt_actor(DecisionTransformer(39, 4, embed_dim=16, n_layers=1, n_heads=1))
+    frames = record_episodes(suite, suite.tasks_in("test")[0], actor, 1.0, None, "x", context=4, render_size=24,
+                             max_steps=3)
+    assert frames.shape == (1, 4, 24, 24, 3) and frames.float().std() > 0

@@ -8,12 +8,12 @@ evaluates again; every episode's seed comes from
 :func:`~torchrl_hdt.train.protocol.episode_seeds`. Each (task, seed) result is written atomically
 to ``<out_dir>/<task>/seed<seed>/result.json`` as soon as it is done, so an interrupted run
 resumes at the next one. Stage metrics go to a TorchRL logger (``logger="csv"`` by default:
-``<out_dir>/logs/``, see :func:`~torchrl_hdt.record.loggers.make_logger`); with ``videos=N``, N
-greedy episodes before and after adaptation (before only for ``"no-ft"``) are recorded (:mod:`torchrl_hdt.record.videos`) as
-videos ``<setting>-<task>-seed<seed>-before_<i>`` / ``-after_<i>`` of that logger (seeded as the
-greedy evaluation's episodes), and their key
-frames as ``frames-before.pt`` / ``frames-after.pt`` (uint8 ``[N, 6, H, W, 3]``) beside
-``result.json`` (for :func:`~torchrl_hdt.train.figures.plot_key_frames`).
+``<out_dir>/logs/``, see :func:`~torchrl_hdt.record.loggers.make_logger`). With ``videos=N``, N
+greedy episodes before and after adaptation (before only for ``"no-ft"``), seeded as the greedy
+evaluation's, are recorded (:mod:`torchrl_hdt.record.videos`) as the logger's videos
+``<setting>-<task>-seed<seed>-before_<i>`` / ``-after_<i>``, and their key frames as
+``frames-before.pt`` / ``frames-after.pt`` (uint8 ``[N, 6, H, W, 3]``) beside ``result.json``
+(for :func:`~torchrl_hdt.train.figures.plot_key_frames`).
 
 Settings:
 
@@ -183,8 +183,7 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
     rank, world_size = world()  # under torchrun the ranks share the (task, seed) pairs
     if rank > 0:  # rank 0 logs and shows progress for the group
         logger, progress = None, False
-    logger = resolve_logger(logger, out_dir, "logs", hparams={**flat_hparams(cfg), "setting": setting, "init": init}) \
-        if isinstance(logger, str) else logger
+    logger = resolve_logger(logger, out_dir, "logs", hparams={**flat_hparams(cfg), "setting": setting, "init": init})
     results, index = [], -1
     for task in tasks:
         demo = offline.dataset.demos(task.name)[0]
