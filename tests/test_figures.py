@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from torchrl_hdt.record.videos import key_frames
-from torchrl_hdt.train.figures import plot_key_frames
+from torchrl_hdt.train.figures import plot_key_frames, stored_key_frames
 
 
 def _frames(value: int, n: int = 4) -> torch.Tensor:
@@ -28,3 +28,12 @@ def test_key_frame_figure_refuses_mismatched_inputs(tmp_path):
         plot_key_frames({"A": {"a": _frames(1)}, "B": {"a": _frames(1, 3)}}, tmp_path / "x.png")
     with pytest.raises(ValueError, match="frames must map"):
         plot_key_frames({}, tmp_path / "x.png")
+
+
+def test_stored_key_frames_read_what_the_runner_keeps(tmp_path):
+    frames = torch.randint(0, 255, (2, 6, 4, 4, 3), dtype=torch.uint8)  # 2 recorded episodes
+    (tmp_path / "a" / "seed1").mkdir(parents=True)
+    torch.save(frames, tmp_path / "a" / "seed1" / "frames-after.pt")
+    assert torch.equal(stored_key_frames(tmp_path, ["a"], seed=1, episode=1)["a"], frames[1])
+    with pytest.raises(FileNotFoundError, match="no key frames at .*frames-before.pt"):
+        stored_key_frames(tmp_path, ["a"], seed=1, when="before")

@@ -8,7 +8,9 @@
 * :func:`plot_key_frames`: the environment visualisation, key frames of each method's episode on a
   few test tasks (e.g. HDT vs HDT-Rand after meta-LfO), from the frames
   :func:`~torchrl_hdt.record.videos.record_episodes` returns (the runner keeps them as
-  ``frames-after.pt`` beside each ``result.json`` when asked for videos).
+  ``frames-after.pt`` beside each ``result.json`` when asked for videos; :func:`stored_key_frames`
+  reads them back), e.g. ``plot_key_frames({"HDT": stored_key_frames(hdt_dir, tasks), "HDT-Rand":
+  stored_key_frames(rand_dir, tasks)}, "env.png")``.
 
 Every function writes a PNG and returns its path; matplotlib runs headless (Agg).
 """
@@ -25,7 +27,7 @@ from tensordict import TensorDictBase
 from torchrl_hdt.device import module_device
 from torchrl_hdt.train.runner import TaskResult
 
-__all__ = ["plot_curves", "plot_per_task", "generated_adapters", "plot_tsne", "plot_key_frames"]
+__all__ = ["plot_curves", "plot_per_task", "generated_adapters", "plot_tsne", "stored_key_frames", "plot_key_frames"]
 
 
 def _figure(size=(7, 4.5), *grid, **kwargs):
@@ -140,6 +142,21 @@ def plot_tsne(weights: dict[str, torch.Tensor], splits: dict[str, str], path: st
     ax.set_xticks([])
     ax.set_yticks([])
     return _save(plt, fig, path), {"spread": round(spread, 4), "tasks": len(names)}
+
+
+def stored_key_frames(out_dir: str | Path, tasks: Sequence[str], seed: int = 0, when: str = "after",
+                      episode: int = 0) -> dict[str, torch.Tensor]:
+    """``{task: [n, H, W, 3]}``: the key frames :func:`~torchrl_hdt.train.runner.run_adaptation`
+    (``videos >= 1``) kept for one recorded episode of each task in ``out_dir``."""
+    if when not in ("before", "after"):
+        raise ValueError(f"when must be 'before' or 'after', got {when!r}")
+    out = {}
+    for task in tasks:
+        path = Path(out_dir) / task / f"seed{seed}" / f"frames-{when}.pt"
+        if not path.is_file():
+            raise FileNotFoundError(f"no key frames at {path}: run run_adaptation(..., videos=1) for {task} seed {seed}")
+        out[task] = torch.load(path, weights_only=True)[episode]
+    return out
 
 
 def plot_key_frames(frames: dict[str, dict[str, torch.Tensor]], path: str | Path, title: str = "") -> Path:
