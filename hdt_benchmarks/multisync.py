@@ -22,7 +22,7 @@ import functools
 
 import torch
 
-from benchmarks.common import check, interleaved, median, ratio
+from hdt_benchmarks.common import check, interleaved, median, ratio
 
 NAME = "multisync"
 TARGET = 1.5
