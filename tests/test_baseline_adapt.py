@@ -91,3 +91,35 @@ def test_bc_and_td3bc_have_no_meta_lfo(tmp_path):
     for algorithm in ("bc", "td3bc"):
         with pytest.raises(ValueError, match="offline only"):
             BaselineAdaptation(offline(algorithm).new_agent(), SUITE).meta_lfo(SUITE, TASK, demo(), CFG, tmp_path)
+
+
+def test_meta_lfo_batches_mix_the_offline_transitions_in(tmp_path):
+    from torchrl_hdt.baselines.transitions import episode_transitions, transition_buffer
+
+    off = offline("iql")
+    episodes = TensorDict({"observation": torch.full((4, T, SUITE.obs_dim), 7.0), "action": torch.zeros(4, T, SUITE.act_dim),
+                           ("next", "reward"): torch.zeros(4, T, 1)}, [4, T])
+    stored = transition_buffer(episode_transitions(episodes), 16)  # 76 offline transitions, marked by 7.0
+    adaptation = BaselineAdaptation(off.new_agent(), SUITE, stored)
+    seen, update = [], adaptation.agent.update
+    adaptation.agent.update = lambda batch: (seen.append(batch), update(batch))[1]
+    env = make_rollout_env(SUITE, TASK, CFG.lfo_episodes_per_iteration, 10.0)
+    adaptation.meta_lfo(SUITE, TASK, demo().exclude("action"), CFG, tmp_path, progress=False, env=env)
+    env.close()
+    marked = [(b["observation"] == 7.0).all(-1) for b in seen]
+    assert all(b.shape == (16,) for b in seen) and len(seen) == CFG.lfo_iterations * CFG.lfo_updates_per_iteration
+    share = torch.cat(marked).float().mean()
+    assert 0.3 < share < 0.9  # 76 offline beside 38 then 76 online transitions: about 2/3 then 1/2
+
+
+def test_sample_union_is_uniform_over_both_buffers():
+    from torchrl_hdt.baselines.adapt import sample_union
+    from torchrl_hdt.baselines.transitions import transition_buffer
+
+    a = transition_buffer(TensorDict(x=torch.zeros(30), batch_size=[30]))
+    b = transition_buffer(TensorDict(x=torch.ones(10), batch_size=[10]))
+    share = sample_union(a, b, 4000)["x"].mean()
+    assert abs(share - 0.25) < 0.03
+    assert sample_union(a, transition_buffer(batch_size=4, capacity=5), 8)["x"].eq(0).all()  # an empty one: the other
+    with pytest.raises(RuntimeError, match="both transition buffers are empty"):
+        sample_union(transition_buffer(batch_size=4, capacity=5), transition_buffer(batch_size=4, capacity=5), 8)

@@ -11,7 +11,12 @@ actor, and the critics of the RL baselines), and the demonstration conditions no
   collected by TorchRL's ``Collector`` ε-greedily (``cfg.eps``, the first
   ``cfg.lfo_greedy_episodes`` greedy) around the greedy action, each with its own seed
   (:func:`~torchrl_hdt.train.protocol.episode_seeds`), then ``cfg.lfo_updates_per_iteration``
-  updates (HDT's count) on the online transitions collected so far; the demonstration is not read.
+  updates (HDT's count), each on a batch drawn uniformly from the offline training transitions
+  and the online ones collected so far (:func:`sample_union`); the demonstration is not read.
+  Mixing in the offline data is d3rlpy's online fine-tuning (its IQL fine-tuning reproduction fills
+  the FIFO replay buffer with the dataset's episodes before ``fit_online``) and the IQL paper's;
+  on the online transitions alone, IQL forgot its policy within one iteration (PointMaze
+  validation, docs/results.md).
 
 Greedy evaluation rolls the deterministic policy out with the suite's success criterion, on the
 same env batch and episode seeds as HDT's (the runner passes both).
@@ -24,6 +29,7 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
+from torchrl.data import TensorDictReplayBuffer
 
 from torchrl_hdt.baselines.agent import Agent
 from torchrl_hdt.baselines.transitions import episode_transitions, transition_buffer
@@ -35,7 +41,31 @@ from torchrl_hdt.train.evaluate import greedy_episodes
 from torchrl_hdt.train.protocol import episode_seeds
 from torchrl_hdt.train.stage import Stage
 
-__all__ = ["BaselineAdaptation"]
+__all__ = ["BaselineAdaptation", "sample_union"]
+
+
+def sample_union(first: TensorDictReplayBuffer, second: TensorDictReplayBuffer, batch_size: int) -> TensorDictBase:
+    """``batch_size`` transitions drawn uniformly (with replacement) from the union of two buffers'
+    transitions: a binomial share from each, as one buffer holding both would give, without
+    copying the (large, read-only) offline buffer into the online one or its checkpoints.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_hdt.baselines.transitions import transition_buffer
+        >>> zeros = transition_buffer(TensorDict(x=torch.zeros(90), batch_size=[90]))
+        >>> ones = transition_buffer(TensorDict(x=torch.ones(10), batch_size=[10]))
+        >>> _ = torch.manual_seed(0)
+        >>> batch = sample_union(zeros, ones, 1000)
+        >>> batch.shape, 50 < int(batch["x"].sum()) < 150
+        (torch.Size([1000]), True)
+    """
+    n_first, n_second = len(first), len(second)
+    if n_first + n_second == 0:
+        raise RuntimeError("both transition buffers are empty: collect transitions first")
+    k = int(torch.binomial(torch.tensor(float(batch_size)), torch.tensor(n_first / (n_first + n_second))))
+    parts = [b[torch.randint(len(b), (n,))] for b, n in ((first, k), (second, batch_size - k)) if n > 0]
+    return torch.cat(parts) if len(parts) > 1 else parts[0]
 
 
 class BaselineAdaptation:
@@ -44,10 +74,12 @@ class BaselineAdaptation:
     Args:
         agent: the agent to fine-tune (:meth:`~torchrl_hdt.baselines.offline.BaselineOffline.new_agent`).
         suite: the task suite.
+        offline: the offline training transitions (a buffer, read only) that meta-LfO's updates mix
+            with the online ones; ``None``: online transitions only.
     """
 
-    def __init__(self, agent: Agent, suite: Suite):
-        self.agent, self.suite = agent, suite
+    def __init__(self, agent: Agent, suite: Suite, offline: TensorDictReplayBuffer | None = None):
+        self.agent, self.suite, self.offline = agent, suite, offline
 
     @torch.no_grad()
     def evaluate(self, task, target_return: float, env, seeds: Sequence[int]) -> dict:
@@ -75,6 +107,11 @@ class BaselineAdaptation:
 
         torch.manual_seed(seed)
         return self._fit(name, directory, cfg.il_iterations, cfg, logger, progress, {}, step)
+
+    def _online_batch(self, online: TensorDictReplayBuffer) -> TensorDictBase:
+        if self.offline is None:
+            return online.sample()
+        return sample_union(self.offline, online, self.agent.spec.batch_size)
 
     def meta_lfo(self, suite: Suite, task, demo: TensorDictBase, cfg: PipelineConfig, directory: str | Path,
                  seed: int = 0, logger=None, progress: bool = True, name: str = "meta_lfo", env=None) -> dict:
@@ -106,7 +143,7 @@ class BaselineAdaptation:
             ok = episode_success(suite, data)
             buffer.extend(episode_transitions(data))
             self.agent.actor.train()
-            metrics = [self.agent.update(buffer.sample()) for _ in range(cfg.lfo_updates_per_iteration)]
+            metrics = [self.agent.update(self._online_batch(buffer)) for _ in range(cfg.lfo_updates_per_iteration)]
             return {"success_rate": None if ok is None else ok.float().mean().item(),
                     "return": data["next", "reward"].sum((-2, -1)).mean().item(),
                     **{k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]},

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from torchrl.data import TensorDictReplayBuffer
 
 from torchrl_hdt.baselines.agent import Agent
 from torchrl_hdt.baselines.specs import BaselineSpec, get_baseline_preset
@@ -27,7 +28,7 @@ from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.protocol import settings_key, task_splits
 from torchrl_hdt.train.stage import Stage
 
-__all__ = ["BaselineOffline", "baseline_key", "run_baseline_offline"]
+__all__ = ["BaselineOffline", "baseline_key", "expert_data", "run_baseline_offline"]
 
 
 @dataclass
@@ -43,6 +44,8 @@ class BaselineOffline:
     stats: dict
     splits: dict = field(default_factory=dict)
     key: str = ""
+    #: the training transitions it learnt from, read only (meta-LfO mixes them with the online ones)
+    buffer: TensorDictReplayBuffer | None = None
 
     def new_agent(self) -> Agent:
         """A copy of the trained agent (networks, targets, optimiser state) to fine-tune."""
@@ -57,14 +60,11 @@ def baseline_key(spec: BaselineSpec, dataset_meta: dict, train_tasks, seed: int)
     return settings_key("baseline", spec, dataset_meta, [t.name for t in train_tasks], seed)
 
 
-def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
-                         workers: int = 2, seed: int = 0, logger=None, progress: bool = True,
-                         suite_kwargs: dict | None = None, spec: BaselineSpec | None = None) -> BaselineOffline:
-    """Collects (or resumes) and verifies the expert data, then trains (or resumes) the baseline
-    ``spec`` (default: the preset named ``cfg.model``, see
-    :data:`~torchrl_hdt.baselines.specs.BASELINE_PRESETS`) on the training tasks' transitions (see
-    the module docstring)."""
-    spec = get_baseline_preset(cfg.model) if spec is None else spec
+def expert_data(suite_name: str, cfg: PipelineConfig, data_dir: str | Path, workers: int = 2, seed: int = 0,
+                progress: bool = True, suite_kwargs: dict | None = None) -> tuple:
+    """``(suite, dataset, splits, train tasks, dataset settings)``: the expert data of the pipeline
+    preset, collected (or resumed) and verified, and the DT's training split (the validation
+    tasks held out), shared by every method that is not DT-based."""
     suite_kwargs = dict(suite_kwargs or {})
     suite = get_suite(suite_name, **suite_kwargs)
     collect(suite_name, data_dir, episodes=cfg.episodes_per_task, demos=cfg.demos_per_task,
@@ -74,7 +74,18 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     dataset.verify(hashes=True)
     splits = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
-    meta = {k: v for k, v in dataset.meta.items() if k != "task_names"}
+    return suite, dataset, splits, train, {k: v for k, v in dataset.meta.items() if k != "task_names"}
+
+
+def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
+                         workers: int = 2, seed: int = 0, logger=None, progress: bool = True,
+                         suite_kwargs: dict | None = None, spec: BaselineSpec | None = None) -> BaselineOffline:
+    """Collects (or resumes) and verifies the expert data, then trains (or resumes) the baseline
+    ``spec`` (default: the preset named ``cfg.model``, see
+    :data:`~torchrl_hdt.baselines.specs.BASELINE_PRESETS`) on the training tasks' transitions (see
+    the module docstring)."""
+    spec = get_baseline_preset(cfg.model) if spec is None else spec
+    suite, dataset, splits, train, meta = expert_data(suite_name, cfg, data_dir, workers, seed, progress, suite_kwargs)
     key = baseline_key(spec, meta, train, seed)
     directory = Path(run_dir) / "checkpoints" / f"{spec.algorithm}-{key}"
     stats_path = directory / "stats.json"
@@ -93,4 +104,4 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     torch.manual_seed(seed)
     Stage(f"offline-{spec.algorithm}", directory, cfg.pretrain_iterations, cfg.checkpoint_interval, logger,
           progress).run({"agent": agent}, step)
-    return BaselineOffline(suite, dataset, spec, agent, stats, splits, key)
+    return BaselineOffline(suite, dataset, spec, agent, stats, splits, key, buffer)
