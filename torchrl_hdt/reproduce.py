@@ -5,7 +5,7 @@
     python -m torchrl_hdt.reproduce --suite pointmaze --summary --json            # stored tables only
 
 For every method (HDT, HDT-Rand, HDT-IA3, PDT, DT; ``--methods``, which also takes the ablations and
-the offline-RL baselines BC, TD3+BC, CQL and IQL) it trains the offline models
+the offline-RL baselines BC, TD3+BC, CQL and IQL, and SiMPL) it trains the offline models
 once (shared where they agree: see :mod:`torchrl_hdt.train.methods`), evaluates the pre-trained
 model on training tasks (the paper's "Train" column), then adapts it to every task of the reported
 split in meta-IL and meta-LfO (``--settings``), the latter under each named rule (``--rules``:
@@ -36,6 +36,7 @@ from typing import NamedTuple
 import torch
 
 from torchrl_hdt.baselines.offline import BaselineOffline, run_baseline_offline
+from torchrl_hdt.baselines.simpl import SimplOffline, run_simpl_offline
 from torchrl_hdt.envs.suite import Suite, available_suites, get_suite
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.precision import machine_summary
@@ -172,9 +173,10 @@ def _compare(args, p: Plan) -> dict:
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
         cfg = base.replace(model=method.model(args.scale), **method.settings)
-        if method.kind == "baseline":
-            off = run_baseline_offline(args.suite, cfg, root, root / "data", args.workers, 0, logger, progress=progress,
-                                       suite_kwargs=suite_kwargs)
+        if method.kind in ("baseline", "simpl"):
+            fit = run_baseline_offline if method.kind == "baseline" else run_simpl_offline
+            off = fit(args.suite, cfg, root, root / "data", args.workers, 0, logger, progress=progress,
+                      suite_kwargs=suite_kwargs)
         else:
             off = run_offline(args.suite, cfg, root, root / "data", args.workers, 0, logger,
                               train_hypernet=method.init == "hypernet", progress=progress, suite_kwargs=suite_kwargs)
@@ -188,14 +190,13 @@ def _compare(args, p: Plan) -> dict:
                                   logger=logger, progress=progress, **kw)
 
         shared = {"no-ft-train": run("no-ft", train_eval, args.seeds[:1]) if train_eval else []}
-        if "meta-il" in args.settings:
+        if "meta-il" in args.settings and "meta-il" in method.adapts:
             shared["meta-il"] = run("meta-il", tasks, args.seeds, il_curve=args.il_curve)
             il_curves[method.label] = shared["meta-il"]
         finetuned, percent = _finetuned(off, suite)
         labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
                       split=args.split, finetuned=finetuned, finetuned_percent=round(percent, 3))
-        online = not isinstance(off, BaselineOffline) or off.spec.online  # BC, TD3+BC: offline only
-        rules = args.rules if "meta-lfo" in args.settings and online else [None]
+        rules = args.rules if "meta-lfo" in args.settings and "meta-lfo" in method.adapts else [None]
         spent = list(shared.values())  # every result once, for the adaptation time
         for rule in rules:
             results = dict(shared)
@@ -258,9 +259,12 @@ def _compare(args, p: Plan) -> dict:
 
 def _finetuned(off, suite: Suite) -> tuple[int, float]:
     """Fine-tuned parameters and their percentage of the model (a baseline fine-tunes all of its
-    networks)."""
+    networks, SiMPL its high-level actor and critics)."""
     if isinstance(off, BaselineOffline):
         return off.agent.num_parameters, 100.0
+    if isinstance(off, SimplOffline):
+        finetuned = sum(p.numel() for p in off.learner.parameters())
+        return finetuned, 100.0 * finetuned / off.num_parameters
     counts = count_parameters(off.spec, suite.obs_dim, suite.act_dim)
     return counts["finetuned"], counts["finetuned_percent"]
 

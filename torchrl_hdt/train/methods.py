@@ -6,15 +6,18 @@ shares one pre-trained DT (same backbone spec and settings: the offline checkpoi
 what made them, see :func:`~torchrl_hdt.train.pipeline.offline_keys`).
 
 The offline-RL baselines of the paper's appendix (BC, TD3+BC, CQL, IQL: :data:`BASELINES`, not
-run by default) are methods of another ``kind``: their offline stage and adaptation are
-:mod:`torchrl_hdt.baselines`' (one preset per algorithm at every scale, d3rlpy's defaults; the
-scale's pipeline preset sets how long they train and the online budget).
+run by default) and SiMPL (the main text's skill-based meta-RL baseline, meta-LfO only) are
+methods of other ``kind`` s: their offline stages and adaptation are :mod:`torchrl_hdt.baselines`'
+(one preset per algorithm at every scale, d3rlpy's defaults, SiMPL's; the scale's pipeline preset
+sets how long they train and the online budget).
 
 Examples:
     >>> get_method("hdt-rand").model("small"), get_method("hdt-rand").init
     ('hdt-small', 'random')
     >>> get_method("iql").kind, get_method("iql").model("small")
     ('baseline', 'iql')
+    >>> get_method("bc").adapts, get_method("simpl").adapts
+    (('meta-il',), ('meta-lfo',))
     >>> get_method("pdt").model("paper")
     'pdt'
 """
@@ -22,13 +25,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from torchrl_hdt.baselines.specs import ALGORITHMS
+
 __all__ = ["Method", "METHODS", "ABLATIONS", "BASELINES", "KINDS", "SCALES", "get_method"]
 
 #: reproduction scales: the pipeline preset of the same name, and the model size column below
 SCALES = ("tiny", "small", "paper")
 #: how a method is trained and adapted: "dt" (a DT-based model: torchrl_hdt.train.pipeline.run_offline
-#: and torchrl_hdt.train.adapt) or "baseline" (an offline-RL agent: torchrl_hdt.baselines)
-KINDS = ("dt", "baseline")
+#: and torchrl_hdt.train.adapt), "baseline" (an offline-RL agent: torchrl_hdt.baselines) or "simpl"
+#: (SiMPL: torchrl_hdt.baselines.simpl)
+KINDS = ("dt", "baseline", "simpl")
+ADAPTATIONS = ("meta-il", "meta-lfo")
 
 
 @dataclass(frozen=True)
@@ -45,6 +52,8 @@ class Method:
         settings: pipeline settings this row changes (``PipelineConfig`` fields), e.g. the
             ablation that pre-trains on 10 training tasks.
         kind: one of :data:`KINDS`.
+        adapts: the adaptation settings the method has (the paper runs BC and TD3+BC offline
+            only, SiMPL in meta-LfO only).
     """
 
     name: str
@@ -53,10 +62,13 @@ class Method:
     init: str = "hypernet"
     settings: dict = field(default_factory=dict, hash=False)
     kind: str = "dt"
+    adapts: tuple = ADAPTATIONS
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        if not self.adapts or not set(self.adapts) <= set(ADAPTATIONS):
+            raise ValueError(f"adapts must be some of {ADAPTATIONS}, got {self.adapts!r}")
 
     def model(self, scale: str) -> str:
         if scale not in SCALES:
@@ -83,10 +95,13 @@ ABLATIONS: dict[str, Method] = {m.name: m for m in (
 )}
 
 
-#: the offline-RL baselines of the paper's appendix (``--methods bc td3bc cql iql``)
+#: the offline-RL baselines of the paper's appendix (``--methods bc td3bc cql iql``; meta-LfO
+#: for CQL and IQL only, as there) and SiMPL (``--methods simpl``; meta-LfO only, as the paper)
 BASELINES: dict[str, Method] = {m.name: m for m in (
-    Method(name, label, {"small": name, "paper": name}, kind="baseline")
-    for name, label in (("bc", "BC"), ("td3bc", "TD3+BC"), ("cql", "CQL"), ("iql", "IQL")))}
+    *(Method(name, label, {"small": name, "paper": name}, kind="baseline",
+             adapts=ADAPTATIONS if ALGORITHMS[name] else ("meta-il",))
+      for name, label in (("bc", "BC"), ("td3bc", "TD3+BC"), ("cql", "CQL"), ("iql", "IQL"))),
+    Method("simpl", "SiMPL", {"small": "simpl", "paper": "simpl"}, kind="simpl", adapts=("meta-lfo",)))}
 
 
 def get_method(name: str) -> Method:

@@ -34,6 +34,8 @@ import torch
 
 from torchrl_hdt.baselines.adapt import BaselineAdaptation
 from torchrl_hdt.baselines.offline import BaselineOffline
+from torchrl_hdt.baselines.simpl import SimplOffline
+from torchrl_hdt.baselines.simpl_adapt import SimplAdaptation
 from torchrl_hdt.collectors.online import make_rollout_env
 from torchrl_hdt.data.dataset import read_json, write_json
 from torchrl_hdt.envs.suite import Suite, Task
@@ -113,14 +115,19 @@ class DTAdaptation:
         return meta_lfo(self.adaptation, *args, **kwargs)
 
 
-def _preparer(offline: Offline | BaselineOffline, cfg: PipelineConfig, setting: str, init: str) -> Callable:
+def _preparer(offline: Offline | BaselineOffline | SimplOffline, cfg: PipelineConfig, setting: str,
+              init: str) -> Callable:
     """``prepare(demo without actions) -> adaptation`` of the method that made ``offline``: the
-    adapters, prompt or DT :func:`~torchrl_hdt.train.adapt.prepare_adaptation` fine-tunes, or a
-    copy of an offline-RL baseline's agent."""
+    adapters, prompt or DT :func:`~torchrl_hdt.train.adapt.prepare_adaptation` fine-tunes, a
+    copy of an offline-RL baseline's agent, or of SiMPL's meta-trained high-level policy."""
+    if isinstance(offline, SimplOffline):
+        if setting == "meta-il":
+            raise ValueError("SiMPL has no meta-IL: the paper runs it in meta-LfO only")
+        return lambda demo: SimplAdaptation(offline)
     if isinstance(offline, BaselineOffline):
         if setting == "meta-lfo" and not offline.spec.online:
             raise ValueError(f"{offline.spec.algorithm} has no meta-LfO: the paper's appendix runs it offline only")
-        return lambda demo: BaselineAdaptation(offline.new_agent(), offline.suite)
+        return lambda demo: BaselineAdaptation(offline.new_agent(), offline.suite, offline.buffer)
     return lambda demo: DTAdaptation(prepare_adaptation(offline.spec, offline.backbone, offline.hypernet, demo,
                                                         init=init), offline.suite, cfg)
 
@@ -134,14 +141,15 @@ def _read_result(path: Path, setting: str) -> TaskResult:
         raise ValueError(f"{path} is damaged (fields {sorted(result)}); {remedy}") from None
 
 
-def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, setting: str, tasks: Sequence[str | Task],
+def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: PipelineConfig, setting: str, tasks: Sequence[str | Task],
                    seeds: Sequence[int], out_dir: str | Path, init: str = "hypernet", logger=None,
                    progress: bool = True, il_curve: Sequence[int] = ()) -> list[TaskResult]:
     """Adapts ``offline``'s model to every task and seed (see the module docstring).
 
     Args:
         offline: from :func:`~torchrl_hdt.train.pipeline.run_offline` (or, for the offline-RL
-            baselines, :func:`~torchrl_hdt.baselines.offline.run_baseline_offline`).
+            baselines, :func:`~torchrl_hdt.baselines.offline.run_baseline_offline`; for SiMPL,
+            :func:`~torchrl_hdt.baselines.simpl.run_simpl_offline`).
         cfg: the pipeline settings (``il_*``, ``lfo_*``, ``eps``, ``eval_episodes``).
         setting: ``"no-ft"``, ``"meta-il"`` or ``"meta-lfo"``.
         tasks: task names (any split; the caller decides which split it reports).

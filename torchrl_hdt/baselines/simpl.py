@@ -1,0 +1,322 @@
+"""SiMPL's offline stages (Nam et al., 2022), scaled down: skills, then meta-training, both from
+the training tasks' expert data.
+
+1. **Skills** (SPiRL, ``cfg.pretrain_iterations`` iterations of ``spec.updates_per_iteration``
+   updates): the skill VAE and skill prior (:class:`~torchrl_hdt.baselines.simpl_networks.SkillModel`)
+   on windows of ``H`` steps drawn uniformly from every expert episode of the training tasks.
+2. **Meta-training** (``cfg.hypernet_iterations`` iterations, HDT's second offline stage's
+   count): every expert episode becomes high-level transitions ``(s_t, z_t, R_t, s_{t+H})``
+   (``z_t`` the skill posterior's mean of ``a_{t:t+H}``, ``R_t`` the sum of the ``H`` rewards),
+   one per step ``t``. Each update draws, per training task, a context of ``spec.context_size``
+   transitions that the task encoder turns into ``e`` (a sample of its posterior, KL to
+   ``N(0, I)`` weighted ``spec.task_kl``, PEARL's) and ``spec.batch_per_task`` transitions for
+   TorchRL's ``SACLoss`` on ``pi(z | s, e)`` and ``Q(s, e, z)``. The skill prior regularises the
+   policy as SiMPL's meta-training objective ``Q - alpha KL(pi(z | s, e) || p(z | s))`` does: the
+   reward carries ``alpha log p(z | s)`` and ``SACLoss``'s entropy term (fixed ``alpha``) the
+   ``- alpha log pi``, which together give that KL (:func:`regularised`).
+
+**What is scaled down, and why.** SiMPL meta-trains online, collecting with its policy on every
+training task (millions of env steps); here meta-training is offline, on the same expert data and
+training tasks HDT and the other baselines learn from (a KL-regularised, BRAC-style offline
+actor-critic): the CPU budget of the reproduction has no room for online meta-training, and every
+method then sees the same data. The networks are MLPs (SiMPL: an LSTM skill encoder and a set
+transformer task encoder), ``alpha`` is fixed (SiMPL tunes it to a target KL), and the sizes are
+the preset's (:mod:`~torchrl_hdt.baselines.simpl_specs`). Online fine-tuning on each test task is
+:mod:`~torchrl_hdt.baselines.simpl_adapt`.
+
+Both stages are resumable :class:`~torchrl_hdt.train.stage.Stage` s in
+``<run_dir>/checkpoints/simpl-<key>/`` (:func:`simpl_key`); the models run on ``cfg.device``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from torchrl.data import Unbounded
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from torchrl_hdt.baselines.offline import expert_data
+from torchrl_hdt.baselines.simpl_networks import (POLICY_TASK_KEY, TASK_KEY, SkillModel, TaskEncoder,
+                                                  make_high_level_actor, make_high_level_qvalue,
+                                                  set_observation_stats)
+from torchrl_hdt.baselines.simpl_specs import SimplSpec, get_simpl_preset
+from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, read_json, write_json
+from torchrl_hdt.device import resolve_device, to_device
+from torchrl_hdt.envs.suite import Suite
+from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.protocol import settings_key
+from torchrl_hdt.train.stage import Stage
+
+__all__ = ["HighLevelLearner", "SimplOffline", "simpl_key", "run_simpl_offline", "sample_windows",
+           "expert_transitions", "high_level_transitions", "regularised", "with_task_embedding"]
+
+
+def sample_windows(episodes: TensorDictBase, horizon: int, n: int) -> TensorDict:
+    """``n`` windows ``[n, H]`` (``"observation"``, ``"action"``) drawn uniformly from whole
+    episodes ``[E, T]`` (global torch RNG: a stage's checkpoint restores it)."""
+    e, t = episodes.shape
+    if horizon > t:
+        raise ValueError(f"skills of {horizon} steps need episodes of at least {horizon} steps, got {t}")
+    ep = torch.randint(e, (n, 1))
+    steps = torch.randint(t - horizon + 1, (n, 1)) + torch.arange(horizon)
+    return TensorDict({k: episodes[k][ep, steps] for k in ("observation", "action")}, batch_size=[n, horizon])
+
+
+def high_level_transitions(observation: torch.Tensor, skill: torch.Tensor, reward: torch.Tensor, horizon: int,
+                           stride: int) -> TensorDict:
+    """High-level transitions of episodes ``[E, T, *]``: for every decision step ``t`` (a multiple
+    of ``stride`` with ``t + H < T``), ``(s_t, z_t, sum of the H rewards from t, s_{t+H})`` as
+    ``"observation"``, ``"action"`` (the skill), ``("next", "reward")``, ``("next",
+    "observation")``, never terminated (the suites' episodes end by truncation).
+
+    Examples:
+        >>> import torch
+        >>> obs, z = torch.arange(6.0).reshape(1, 6, 1), torch.zeros(1, 6, 3)
+        >>> t = high_level_transitions(obs, z, torch.ones(1, 6, 1), horizon=2, stride=2)
+        >>> t["observation"].flatten().tolist(), t["next", "observation"].flatten().tolist(), t["next", "reward"].flatten().tolist()
+        ([0.0, 2.0], [2.0, 4.0], [2.0, 2.0])
+    """
+    e, t = observation.shape[:2]
+    starts = torch.arange(0, t - horizon, stride)
+    if starts.numel() == 0:
+        raise ValueError(f"episodes of {t} steps hold no high-level transition of {horizon} steps")
+    cumulative = torch.cat([torch.zeros(e, 1, 1), reward.float().cumsum(1)], 1)
+    returns = cumulative[:, starts + horizon] - cumulative[:, starts]
+    n = e * starts.numel()
+    flags = torch.zeros(n, 1, dtype=torch.bool)
+    return TensorDict({"observation": observation[:, starts].reshape(n, -1).float(),
+                       "action": skill[:, starts].reshape(n, -1).float(),
+                       ("next", "observation"): observation[:, starts + horizon].reshape(n, -1).float(),
+                       ("next", "reward"): returns.reshape(n, 1), ("next", "done"): flags,
+                       ("next", "terminated"): flags.clone()}, batch_size=[n])
+
+
+@torch.no_grad()
+def expert_transitions(skills: SkillModel, episodes: TensorDictBase) -> TensorDict:
+    """The high-level transitions of expert episodes ``[E, T]``, one per step, labelled with the
+    skill posterior's mean and carrying the prior's ``"regulariser_log_prob"`` ``log p(z | s)``."""
+    h, device = skills.horizon, next(skills.parameters()).device
+    action = episodes["action"].float().to(device)
+    windows = action.unfold(1, h, 1).transpose(-1, -2)  # [E, T - H + 1, H, act]
+    z = skills.encode(windows).cpu()
+    out = high_level_transitions(episodes["observation"], z, episodes["next", "reward"], h, stride=1)
+    prior = skills.prior_dist(out["observation"].to(device))
+    out.set("regulariser_log_prob", prior.log_prob(out["action"].to(device)).sum(-1, keepdim=True).cpu())
+    return out
+
+
+def regularised(batch: TensorDictBase, alpha: float) -> TensorDictBase:
+    """``batch`` with ``alpha * regulariser_log_prob`` added to its ``("next", "reward")``: with
+    SACLoss's ``-alpha log pi`` entropy term, the objective ``Q - alpha KL(pi || regulariser)``."""
+    out = batch.clone(False)
+    out.set(("next", "reward"), batch["next", "reward"] + alpha * batch["regulariser_log_prob"])
+    return out
+
+
+def with_task_embedding(batch: TensorDictBase, embedding: torch.Tensor) -> TensorDictBase:
+    """``batch`` ``[..., N]`` with the task embedding ``[..., task_dim]`` (broadcast over ``N``)
+    for the critic (as given, gradients kept) and, detached, for the actor, at both steps."""
+    e = embedding.unsqueeze(-2).expand(*batch.shape, embedding.shape[-1])
+    for key, value in ((TASK_KEY, e), (POLICY_TASK_KEY, e.detach())):
+        batch.set(key, value)
+        batch.set(("next", key), e.detach())
+    return batch
+
+
+class HighLevelLearner:
+    """``pi(z | s, e)``, ``Q(s, e, z)``, TorchRL's ``SACLoss`` (fixed ``alpha``, two critics),
+    an Adam optimiser (over ``extra`` modules too: the task encoder in meta-training) and
+    ``SoftUpdate`` targets; ``task_embedding`` is the fixed ``e`` of fine-tuning (saved with it).
+
+    Args:
+        spec: SiMPL's settings.
+        obs_dim: state size.
+        stats: observation statistics.
+        lr: the learning rate.
+        device: where the networks live.
+        extra: other modules trained by the same optimiser.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> spec = SimplSpec(hidden=(16,), skill_dim=3, task_dim=2)
+        >>> learner = HighLevelLearner(spec, obs_dim=4, lr=1e-3)
+        >>> n = 8
+        >>> batch = TensorDict({"observation": torch.randn(n, 4), "action": torch.randn(n, 3),
+        ...                     ("next", "observation"): torch.randn(n, 4), ("next", "reward"): torch.ones(n, 1),
+        ...                     ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+        ...                     ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool)}, [n])
+        >>> sorted(learner.update(with_task_embedding(batch, torch.zeros(2))))
+        ['loss', 'loss_actor', 'loss_qvalue']
+    """
+
+    def __init__(self, spec: SimplSpec, obs_dim: int, stats: dict | None = None, lr: float = 3e-4,
+                 device: torch.device | str = "cpu", extra: tuple[nn.Module, ...] = ()):
+        if spec.alpha <= 0:
+            raise ValueError(f"SACLoss needs alpha > 0, got {spec.alpha}")
+        self.spec, device = spec, torch.device(device)
+        self.actor = set_observation_stats(make_high_level_actor(obs_dim, spec.task_dim, spec.skill_dim, spec.hidden),
+                                           stats).to(device)
+        qvalue = set_observation_stats(make_high_level_qvalue(obs_dim, spec.task_dim, spec.skill_dim, spec.hidden),
+                                       stats).to(device)
+        self.loss = SACLoss(self.actor, qvalue, fixed_alpha=True, alpha_init=spec.alpha,
+                            action_spec=Unbounded(spec.skill_dim), loss_function="l2")
+        self.loss.make_value_estimator(gamma=spec.gamma)
+        self.loss.to(device)  # SACLoss's own buffers (alpha)
+        self.extra = [m.to(device) for m in extra]
+        params = list(self.loss.parameters()) + [p for m in self.extra for p in m.parameters()]
+        self.optimizer = torch.optim.Adam(params, lr=lr)
+        self.target_updater = SoftUpdate(self.loss, tau=spec.tau)
+        self.task_embedding = torch.zeros(spec.task_dim, device=device)
+
+    @property
+    def device(self) -> torch.device:
+        return self.task_embedding.device
+
+    def parameters(self) -> list[nn.Parameter]:
+        """What fine-tuning trains: the high-level actor and critics (not the ``extra`` modules)."""
+        extra = {id(p) for m in self.extra for p in m.parameters()}
+        return [p for g in self.optimizer.param_groups for p in g["params"] if id(p) not in extra]
+
+    def update(self, batch: TensorDictBase, extra_loss: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
+        """One Adam step on ``SACLoss`` of ``batch`` (high-level transitions with their task
+        embeddings, on the learner's device) plus ``extra_loss`` terms; returns every term."""
+        out = self.loss(batch)
+        terms = {k: v for k, v in out.items() if k.startswith("loss") and v.requires_grad}
+        terms.update(extra_loss or {})
+        loss = sum(terms.values())
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite SiMPL loss {terms}: check the data and learning rates")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.target_updater.step()
+        return {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in terms.items()}}
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "task_embedding": self.task_embedding.clone()}
+
+    def load_state_dict(self, state: dict, optimizer: bool = True) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.task_embedding.copy_(state["task_embedding"])
+        if optimizer:
+            self.optimizer.load_state_dict(state["optimizer"])
+
+
+@dataclass
+class SimplOffline:
+    """What SiMPL's offline stages produce (the counterpart of
+    :class:`~torchrl_hdt.baselines.offline.BaselineOffline`): the skills, the task encoder, the
+    meta-trained high-level ``learner``, the statistics, splits and ``key``."""
+
+    suite: Suite
+    dataset: ExpertDataset
+    spec: SimplSpec
+    skills: SkillModel
+    encoder: TaskEncoder
+    learner: HighLevelLearner
+    stats: dict
+    splits: dict = field(default_factory=dict)
+    key: str = ""
+
+    def new_learner(self) -> HighLevelLearner:
+        """A copy of the meta-trained actor and critics (and their targets) to fine-tune, with a
+        fresh Adam at ``spec.finetune_lr``."""
+        learner = HighLevelLearner(self.spec, self.suite.obs_dim, self.stats, self.spec.finetune_lr,
+                                   self.learner.device)
+        learner.load_state_dict(self.learner.state_dict(), optimizer=False)
+        return learner
+
+    @property
+    def num_parameters(self) -> int:
+        """Every SiMPL parameter (skills, task encoder, high-level actor and critics)."""
+        modules = (self.skills, self.encoder)
+        return sum(p.numel() for m in modules for p in m.parameters()) + sum(
+            p.numel() for p in self.learner.parameters())
+
+
+def simpl_key(spec: SimplSpec, dataset_meta: dict, train_tasks, seed: int) -> str:
+    """What made SiMPL's offline checkpoints (iteration counts left out: a longer run extends)."""
+    return settings_key("simpl", spec, dataset_meta, [t.name for t in train_tasks], seed)
+
+
+class _Adam:
+    """A module and its Adam, one stage's state."""
+
+    def __init__(self, module: nn.Module, lr: float):
+        self.module, self.optimizer = module, torch.optim.Adam(module.parameters(), lr=lr)
+
+    def state_dict(self) -> dict:
+        return {"module": self.module.state_dict(), "optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.module.load_state_dict(state["module"])
+        self.optimizer.load_state_dict(state["optimizer"])
+
+
+def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
+                      workers: int = 2, seed: int = 0, logger=None, progress: bool = True,
+                      suite_kwargs: dict | None = None, spec: SimplSpec | None = None) -> SimplOffline:
+    """Collects (or resumes) and verifies the expert data, then runs (or resumes) both offline
+    stages (see the module docstring) of ``spec`` (default: the preset named ``cfg.model``)."""
+    spec = get_simpl_preset(cfg.model) if spec is None else spec
+    device = resolve_device(cfg.device)  # an absent GPU is refused before any work
+    suite, dataset, splits, train, meta = expert_data(suite_name, cfg, data_dir, workers, seed, progress, suite_kwargs)
+    key = simpl_key(spec, meta, train, seed)
+    directory = Path(run_dir) / "checkpoints" / f"simpl-{key}"
+    stats_path = directory / "stats.json"
+    if not stats_path.is_file():  # from the training tasks only
+        write_json(stats_path, compute_stats(dataset, train))
+    stats = read_json(stats_path, "delete it: it is recomputed from the dataset")
+    episodes = torch.cat([dataset.episodes(t).select("observation", "action", ("next", "reward")).to_tensordict()
+                          for t in train])
+    skills = set_observation_stats(SkillModel(suite.obs_dim, suite.act_dim, spec.horizon, spec.skill_dim,
+                                              spec.hidden), stats).to(device)
+    fit = _Adam(skills, spec.skill_lr)
+
+    def skill_step(_: int) -> dict:
+        skills.train()
+        metrics = []
+        for _ in range(spec.updates_per_iteration):
+            w = to_device(sample_windows(episodes, spec.horizon, spec.batch_size), device)
+            terms = skills.loss(w["observation"].float(), w["action"].float(), spec.beta)
+            loss = sum(terms.values())
+            fit.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            fit.optimizer.step()
+            metrics.append({"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in terms.items()}})
+        return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
+
+    torch.manual_seed(seed)
+    Stage("simpl-skills", directory, cfg.pretrain_iterations, cfg.checkpoint_interval, logger, progress).run(
+        {"skills": fit}, skill_step)
+    skills.eval().requires_grad_(False)  # frozen from here on
+
+    per_task = torch.stack([expert_transitions(skills, dataset.episodes(t).to_tensordict()) for t in train])
+    encoder = set_observation_stats(TaskEncoder(suite.obs_dim, spec.skill_dim, spec.task_dim, spec.hidden), stats)
+    learner = HighLevelLearner(spec, suite.obs_dim, stats, spec.meta_lr, device, extra=(encoder,))
+    n_tasks, n = per_task.shape
+    rows = torch.arange(n_tasks).unsqueeze(-1)
+
+    def meta_step(_: int) -> dict:
+        metrics = []
+        for _ in range(spec.updates_per_iteration):
+            context = to_device(per_task[rows, torch.randint(n, (n_tasks, spec.context_size))], device)
+            batch = to_device(per_task[rows, torch.randint(n, (n_tasks, spec.batch_per_task))], device)
+            loc, scale = encoder(context["observation"], context["action"], context["next", "reward"],
+                                 context["next", "observation"])
+            posterior = torch.distributions.Normal(loc, scale)
+            kl = torch.distributions.kl_divergence(posterior, torch.distributions.Normal(0.0, 1.0)).sum(-1).mean()
+            batch = regularised(with_task_embedding(batch, posterior.rsample()), spec.alpha).reshape(-1)
+            metrics.append(learner.update(batch, {"loss_task_kl": spec.task_kl * kl}))
+        return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
+
+    torch.manual_seed(seed)
+    Stage("simpl-meta", directory, cfg.hypernet_iterations, cfg.checkpoint_interval, logger, progress).run(
+        {"learner": learner, "encoder": encoder}, meta_step)
+    encoder.eval().requires_grad_(False)
+    return SimplOffline(suite, dataset, spec, skills, encoder, learner, stats, splits, key)
