@@ -80,3 +80,18 @@ def test_non_finite_losses_are_refused():
     data["next", "reward"][0] = float("nan")
     with pytest.raises(FloatingPointError, match="non-finite td3bc loss"):
         agent("td3bc").update(data)
+
+
+@pytest.mark.parametrize("algorithm", list(FALLING))
+def test_the_networks_and_targets_live_on_the_device(algorithm):
+    a = Agent(dataclasses.replace(get_baseline_preset(algorithm), hidden=(8,)), OBS, ACT, device="cpu")
+    tensors = list(a.loss.state_dict().values()) + list(a.actor.parameters()) + list(a.actor.buffers())
+    assert a.device == torch.device("cpu") and all(t.device.type == "cpu" for t in tensors)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("algorithm", list(FALLING))
+def test_cpu_batches_train_a_cuda_agent_and_its_policy_answers_on_the_cpu(algorithm):
+    a = Agent(dataclasses.replace(get_baseline_preset(algorithm), hidden=(8,)), OBS, ACT, device="cuda")
+    a.update(batch())
+    assert a.policy(batch())["action"].device.type == "cpu"

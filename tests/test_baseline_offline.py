@@ -85,3 +85,20 @@ def test_offline_only_baselines_refuse_meta_lfo_before_any_work(root, tmp_path):
     with pytest.raises(ValueError, match="td3bc has no meta-LfO"):
         run_adaptation(train(root, "td3bc"), CFG, "meta-lfo", [TASK], [0], tmp_path, progress=False)
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal of an absent GPU")
+@pytest.mark.parametrize("fit", ["baseline", "simpl"])
+def test_an_absent_gpu_is_refused_before_any_work(tmp_path, fit):
+    from torchrl_hdt.baselines.simpl import run_simpl_offline
+
+    run = run_baseline_offline if fit == "baseline" else run_simpl_offline
+    with pytest.raises(ValueError, match="no CUDA device"):
+        run("pointmaze", CFG.replace(model="iql" if fit == "baseline" else "simpl", device="cuda"), tmp_path,
+            tmp_path / "data", workers=1, progress=False)
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_agent_lives_on_the_configured_device(iql):
+    assert iql.agent.device == torch.device("cpu") and iql.new_agent().device == iql.agent.device
+    assert all(p.device.type == "cpu" for p in iql.new_agent().parameters())

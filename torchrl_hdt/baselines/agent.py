@@ -5,7 +5,8 @@ Q-networks each, targets updated by ``SoftUpdate``), and for BC the action-MSE l
 uses (:class:`~torchrl_hdt.objectives.ActionMSELoss`, on the actor's ``"action"``). Every
 ``loss_*`` term of a loss (but CQL's warm-up ``loss_actor_bc``) is summed into one backward pass and one Adam step (TorchRL's losses
 detach what each term must not train), with the actor's parameters at ``actor_lr`` and the rest
-(critics, CQL's entropy coefficient) at ``critic_lr``.
+(critics, CQL's entropy coefficient) at ``critic_lr``. The networks live on ``device``; batches
+come from the CPU and are moved there (:func:`~torchrl_hdt.device.to_device`), as the DT's.
 
 Examples:
     >>> import torch
@@ -31,6 +32,7 @@ from torchrl.objectives import CQLLoss, IQLLoss, LossModule, SoftUpdate, TD3BCLo
 from torchrl_hdt.baselines.networks import (GreedyPolicy, NormalizedMLP, action_spec, make_actor, make_qvalue,
                                             make_value)
 from torchrl_hdt.baselines.specs import BaselineSpec
+from torchrl_hdt.device import to_device
 from torchrl_hdt.objectives import ActionMSELoss
 
 __all__ = ["Agent", "make_loss"]
@@ -41,21 +43,22 @@ UNUSED_TERMS = ("loss_actor_bc",)
 
 
 def make_loss(spec: BaselineSpec, actor: TensorDictModuleBase, obs_dim: int, act_dim: int,
-              stats: dict | None = None) -> LossModule:
-    """The TorchRL loss of ``spec.algorithm`` training ``actor`` and fresh critics (normalising
-    with ``stats``: they are copied into the loss's target networks as it is built)."""
+              stats: dict | None = None, device: torch.device | str = "cpu") -> LossModule:
+    """The TorchRL loss of ``spec.algorithm`` training ``actor`` and fresh critics on ``device``
+    (``actor``'s; normalising with ``stats``: they are copied into the loss's target networks as
+    it is built)."""
     if spec.algorithm == "bc":
         loss = ActionMSELoss(actor)
         loss.set_keys(action_pred="action")  # the actor overwrites "action" in a copy; the target is read first
         return loss
-    qvalue = _with_stats(make_qvalue(obs_dim, act_dim, spec.hidden), stats)
+    qvalue = _with_stats(make_qvalue(obs_dim, act_dim, spec.hidden), stats).to(device)
     kwargs = dict(loss_function="l2", **spec.loss_kwargs)
     if spec.algorithm == "td3bc":
         loss = TD3BCLoss(actor, qvalue, action_spec=action_spec(act_dim), **kwargs)
     elif spec.algorithm == "cql":
         loss = CQLLoss(actor, qvalue, action_spec=action_spec(act_dim), **kwargs)
     else:
-        loss = IQLLoss(actor, qvalue, _with_stats(make_value(obs_dim, spec.hidden), stats), **kwargs)
+        loss = IQLLoss(actor, qvalue, _with_stats(make_value(obs_dim, spec.hidden), stats).to(device), **kwargs)
     loss.make_value_estimator(gamma=spec.gamma)
     return loss
 
@@ -76,6 +79,7 @@ class Agent:
         obs_dim, act_dim: sizes.
         stats: the training tasks' observation statistics (``obs_loc``, ``obs_scale``, see
             :func:`~torchrl_hdt.data.dataset.compute_stats`); every network normalises with them.
+        device: where the networks (and their target copies) live.
 
     Attributes:
         actor: the trained actor (``"observation" -> "action"``).
@@ -83,10 +87,12 @@ class Agent:
         policy: the greedy env policy (:class:`~torchrl_hdt.baselines.networks.GreedyPolicy`).
     """
 
-    def __init__(self, spec: BaselineSpec, obs_dim: int, act_dim: int, stats: dict | None = None):
-        self.spec = spec
-        self.actor = _with_stats(make_actor(obs_dim, act_dim, spec.hidden, spec.algorithm in ("cql", "iql")), stats)
-        self.loss = make_loss(spec, self.actor, obs_dim, act_dim, stats)
+    def __init__(self, spec: BaselineSpec, obs_dim: int, act_dim: int, stats: dict | None = None,
+                 device: torch.device | str = "cpu"):
+        self.spec, self.device = spec, torch.device(device)
+        self.actor = _with_stats(make_actor(obs_dim, act_dim, spec.hidden, spec.algorithm in ("cql", "iql")),
+                                 stats).to(self.device)
+        self.loss = make_loss(spec, self.actor, obs_dim, act_dim, stats, self.device)
         actor_ids = {id(p) for p in self.actor.parameters()}
         rest = [p for p in self.loss.parameters() if id(p) not in actor_ids]
         groups = [{"params": list(self.actor.parameters()), "lr": spec.actor_lr}]
@@ -101,8 +107,9 @@ class Agent:
         return [p for group in self.optimizer.param_groups for p in group["params"]]
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """One gradient step on ``batch`` (transitions); returns ``"loss"`` and every ``loss_*`` term."""
-        out = self.loss(batch.clone(False))
+        """One gradient step on ``batch`` (transitions, moved to the agent's device); returns
+        ``"loss"`` and every ``loss_*`` term."""
+        out = self.loss(to_device(batch, self.device).clone(False))
         terms = {k: v for k, v in out.items() if k.startswith("loss") and k not in UNUSED_TERMS}
         loss = sum(terms.values())
         if not torch.isfinite(loss):

@@ -16,12 +16,14 @@ from __future__ import annotations
 from typing import Sequence
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+
+from torchrl_hdt.device import module_device
 
 __all__ = ["NormalizedMLP", "make_actor", "make_qvalue", "make_value", "GreedyPolicy", "action_spec"]
 
@@ -103,7 +105,9 @@ def make_value(obs_dim: int, hidden: Sequence[int]) -> ValueOperator:
 class GreedyPolicy(TensorDictModuleBase):
     """Runs ``actor`` under ``ExplorationType.DETERMINISTIC`` (a ``TanhNormal``'s deterministic
     action), whatever the caller set: TorchRL's ``Collector`` samples by default, and the
-    baselines explore online as HDT does, ε-greedily around the greedy action.
+    baselines explore online as HDT does, ε-greedily around the greedy action. The actor runs on
+    its device: observations are moved in and actions out, the envs' tensordicts stay where they
+    are.
 
     Examples:
         >>> import torch
@@ -120,5 +124,10 @@ class GreedyPolicy(TensorDictModuleBase):
         self.in_keys, self.out_keys = ["observation"], ["action"]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get("observation")
+        device = module_device(self.actor, obs.device)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            return self.actor(tensordict)
+            if device == obs.device:
+                return self.actor(tensordict)
+            out = self.actor(TensorDict(observation=obs.to(device), batch_size=tensordict.batch_size, device=device))
+        return tensordict.set("action", out.get("action").to(obs.device))

@@ -8,7 +8,7 @@ demonstration input: the paper's appendix gives these baselines none), the obser
 of the training tasks only. It runs ``cfg.pretrain_iterations`` iterations of
 ``spec.updates_per_iteration`` updates as a resumable :class:`~torchrl_hdt.train.stage.Stage`;
 the checkpoint goes to ``<run_dir>/checkpoints/<algorithm>-<key>/``, keyed by what made it
-(:func:`baseline_key`).
+(:func:`baseline_key`). The agent lives on ``cfg.device`` (the data stay on the CPU).
 """
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ from torchrl_hdt.baselines.specs import BaselineSpec, get_baseline_preset
 from torchrl_hdt.baselines.transitions import episode_transitions, transition_buffer
 from torchrl_hdt.data.collect import collect
 from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, read_json, write_json
+from torchrl_hdt.device import resolve_device
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.protocol import settings_key, task_splits
@@ -49,7 +50,7 @@ class BaselineOffline:
 
     def new_agent(self) -> Agent:
         """A copy of the trained agent (networks, targets, optimiser state) to fine-tune."""
-        agent = Agent(self.spec, self.suite.obs_dim, self.suite.act_dim, self.stats)
+        agent = Agent(self.spec, self.suite.obs_dim, self.suite.act_dim, self.stats, self.agent.device)
         agent.load_state_dict(self.agent.state_dict())
         return agent
 
@@ -85,6 +86,7 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     :data:`~torchrl_hdt.baselines.specs.BASELINE_PRESETS`) on the training tasks' transitions (see
     the module docstring)."""
     spec = get_baseline_preset(cfg.model) if spec is None else spec
+    device = resolve_device(cfg.device)  # an absent GPU is refused before any work
     suite, dataset, splits, train, meta = expert_data(suite_name, cfg, data_dir, workers, seed, progress, suite_kwargs)
     key = baseline_key(spec, meta, train, seed)
     directory = Path(run_dir) / "checkpoints" / f"{spec.algorithm}-{key}"
@@ -92,7 +94,7 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     if not stats_path.is_file():  # from the training tasks only
         write_json(stats_path, compute_stats(dataset, train))
     stats = read_json(stats_path, "delete it: it is recomputed from the dataset")
-    agent = Agent(spec, suite.obs_dim, suite.act_dim, stats)
+    agent = Agent(spec, suite.obs_dim, suite.act_dim, stats, device)
     buffer = transition_buffer(torch.cat([episode_transitions(dataset.episodes(t).to_tensordict()) for t in train]),
                                spec.batch_size)
 
