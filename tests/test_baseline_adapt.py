@@ -97,7 +97,8 @@ def test_meta_lfo_batches_mix_the_offline_transitions_in(tmp_path):
     from torchrl_hdt.baselines.transitions import episode_transitions, transition_buffer
 
     off = offline("iql")
-    episodes = TensorDict({"observation": torch.full((4, T, SUITE.obs_dim), 7.0), "action": torch.zeros(4, T, SUITE.act_dim),
+    episodes = TensorDict({"observation": torch.full((4, T, SUITE.obs_dim), 7.0),
+                           "action": torch.zeros(4, T, SUITE.act_dim),
                            ("next", "reward"): torch.zeros(4, T, 1)}, [4, T])
     stored = transition_buffer(episode_transitions(episodes), 16)  # 76 offline transitions, marked by 7.0
     adaptation = BaselineAdaptation(off.new_agent(), SUITE, stored)

@@ -24,7 +24,8 @@ SPEC = SimplSpec(horizon=4, skill_dim=3, task_dim=2, hidden=(32,), batch_size=32
 
 def transitions(n=64, spec=SPEC):
     g = torch.Generator().manual_seed(0)
-    return TensorDict({"observation": torch.randn(n, OBS, generator=g), "action": torch.randn(n, spec.skill_dim, generator=g),
+    return TensorDict({"observation": torch.randn(n, OBS, generator=g),
+                       "action": torch.randn(n, spec.skill_dim, generator=g),
                        ("next", "observation"): torch.randn(n, OBS, generator=g),
                        ("next", "reward"): torch.rand(n, 1, generator=g),
                        ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),

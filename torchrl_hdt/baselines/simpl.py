@@ -76,8 +76,8 @@ def high_level_transitions(observation: torch.Tensor, skill: torch.Tensor, rewar
         >>> import torch
         >>> obs, z = torch.arange(6.0).reshape(1, 6, 1), torch.zeros(1, 6, 3)
         >>> t = high_level_transitions(obs, z, torch.ones(1, 6, 1), horizon=2, stride=2)
-        >>> t["observation"].flatten().tolist(), t["next", "observation"].flatten().tolist(), t["next", "reward"].flatten().tolist()
-        ([0.0, 2.0], [2.0, 4.0], [2.0, 2.0])
+        >>> [t[k].flatten().tolist() for k in ("observation", ("next", "observation"), ("next", "reward"))]
+        [[0.0, 2.0], [2.0, 4.0], [2.0, 2.0]]
     """
     e, t = observation.shape[:2]
     starts = torch.arange(0, t - horizon, stride)
