@@ -1,12 +1,14 @@
 """The baselines through the reproduction command (tiny): a row each, meta-LfO only where the
-paper's appendix runs it, all parameters fine-tuned, a rerun trains nothing."""
+paper's appendix runs it (SiMPL: meta-LfO only, as the main text), all parameters fine-tuned
+(SiMPL: its high-level actor and critics), a rerun trains nothing."""
 import json
 
 import pytest
 from conftest import run_reproduce
 
 ARGS = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--tasks", "s3_2-g1_1", "--seeds", "0",
-        "--train-tasks", "1", "--methods", "bc", "iql", "--set", "pretrain_iterations=1", "--quiet"]
+        "--train-tasks", "1", "--methods", "bc", "cql", "iql", "simpl", "--set", "pretrain_iterations=1",
+        "hypernet_iterations=1", "--quiet"]
 
 
 @pytest.fixture(scope="module")
@@ -20,15 +22,19 @@ def test_a_row_per_baseline(run):
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json").read_text())
     rows = {r["method"]: r for r in result["rows"]}
-    assert set(rows) == {"BC", "IQL"}
+    assert set(rows) == {"BC", "CQL", "IQL", "SiMPL"}
     assert rows["BC"]["meta_lfo"] is None and rows["BC"]["rule"] is None  # offline only, as the appendix
-    assert 0 <= rows["IQL"]["meta_lfo"] <= 1 and rows["IQL"]["rule"] == "reward"
+    assert rows["SiMPL"]["meta_il"] is None  # meta-LfO only, as the paper
+    for r in rows["CQL"], rows["IQL"], rows["SiMPL"]:
+        assert 0 <= r["meta_lfo"] <= 1 and r["rule"] == "reward"
     for r in rows.values():
-        assert 0 <= r["train"] <= 1 and 0 <= r["no_ft"] <= 1 and 0 <= r["meta_il"] <= 1
-        assert r["finetuned_percent"] == 100.0
+        assert 0 <= r["train"] <= 1 and 0 <= r["no_ft"] <= 1
+    for r in rows["BC"], rows["CQL"], rows["IQL"]:
+        assert 0 <= r["meta_il"] <= 1 and r["finetuned_percent"] == 100.0
     assert rows["BC"]["finetuned"] < rows["IQL"]["finetuned"]  # BC has no critics
+    assert 0 < rows["SiMPL"]["finetuned_percent"] < 100  # the skills and task encoder stay
     table = (run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "table.md").read_text()
-    assert "| BC | - |" in table and "| IQL | reward |" in table
+    assert "| BC | - |" in table and all(f"| {m} | reward |" in table for m in ("CQL", "IQL", "SiMPL"))
 
 
 def test_rerun_trains_nothing(run):
