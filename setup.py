@@ -18,6 +18,8 @@ setup(
         "tqdm>=4.60",
         "matplotlib>=3.7",
         "scikit-learn>=1.3",  # t-SNE of the generated adapters (python -m torchrl_hdt.reproduce)
+        "hydra-core>=1.3",  # the examples' and the reproduction's configuration (torchrl_hdt.train.compose)
+        "omegaconf>=2.3",
     ],
     extras_require={
         # the tests include the benchmarks' smoke run, whose peer is TorchRL's DTActor (HF GPT2)

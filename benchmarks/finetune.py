@@ -35,11 +35,11 @@ SMOKE_SIZE = dict(embed_dim=64, n_layers=2, n_heads=2, batch=4)
 def build(kind: str, size: dict | None = None, bottleneck: int = 16):
     """``(model, trainable params)`` for ``kind`` in ``("adapter", "full")``."""
     from torchrl_hdt.modules import freeze_all_but_adapters, inject_adapters
-    from torchrl_hdt.presets import get_preset
+    from torchrl_hdt.presets import get_model
 
     torch.manual_seed(0)
     if size is None:
-        model = get_preset("hdt").backbone.build(ts.OBS_DIM, ts.ACT_DIM)
+        model = get_model("hdt").backbone.build(ts.OBS_DIM, ts.ACT_DIM)
     else:
         model = ts.make_ours(size["embed_dim"], size["n_layers"], size["n_heads"])
     model.train()

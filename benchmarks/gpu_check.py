@@ -82,16 +82,17 @@ def train_steps(device: torch.device, size: dict, repeats: int, compile: bool) -
 def pretraining(device: torch.device, episodes: int, updates: int, workers: int, smoke: bool) -> dict:
     from torchrl_hdt.data.collect import collect
     from torchrl_hdt.data.dataset import ExpertDataset
-    from torchrl_hdt.presets import build_model, get_preset
-    from torchrl_hdt.train import get_pipeline_preset
+    from torchrl_hdt.presets import build_model, get_model
+    from torchrl_hdt.train import get_training_preset
     from torchrl_hdt.train.offline import set_normalization
     from torchrl_hdt.train.pretrain import pretrain_dt
 
     suite, model = ("pointmaze", "hdt-small") if smoke else ("metaworld-ml45", "hdt")
     per_iteration = 1 if smoke else 10
-    cfg = get_pipeline_preset("paper").replace(
-        model=model, device=str(device), updates_per_iteration=per_iteration, checkpoint_interval=10 ** 6,
-        pretrain_iterations=max(2, updates // per_iteration), **({"batch_per_task": 2} if smoke else {}))
+    cfg = get_training_preset("paper").replace(
+        model=model, device=str(device), checkpoint_interval=10 ** 6,
+        offline={"updates_per_iteration": per_iteration, "pretrain_iterations": max(2, updates // per_iteration),
+                 **({"batch_per_task": 2} if smoke else {})})
     root = tempfile.mkdtemp(prefix="gpu_check-")
     tic = time.perf_counter()
     kwargs = {"max_episode_steps": 20} if smoke else {}
@@ -99,7 +100,7 @@ def pretraining(device: torch.device, episodes: int, updates: int, workers: int,
             suite_kwargs=kwargs, tasks=["s3_3-g1_1", "s4_4-g2_2"] if smoke else None)
     collect_s = time.perf_counter() - tic
     dataset = ExpertDataset(f"{root}/data")
-    spec = get_preset(model)
+    spec = get_model(model)
     backbone, _ = build_model(spec, dataset.meta["obs_dim"], dataset.meta["act_dim"])
     backbone.to(device)
     set_normalization(dataset, backbone)
@@ -107,7 +108,7 @@ def pretraining(device: torch.device, episodes: int, updates: int, workers: int,
     out = pretrain_dt(spec, backbone, dataset, cfg, f"{root}/pretrain", progress=False)
     _sync(device)
     seconds = time.perf_counter() - tic
-    n = cfg.pretrain_iterations * cfg.updates_per_iteration
+    n = cfg.offline.pretrain_iterations * cfg.offline.updates_per_iteration
     losses = [h["loss"] for h in out["history"]]
     return {"suite": suite, "model": model, "episodes_per_task": episodes, "collect_s": round(collect_s, 1),
             "updates": n, "seconds": round(seconds, 1), "updates_per_s": n / seconds,

@@ -50,10 +50,10 @@ EPISODE_LENGTH = 60
 def _policy(suite, env, size: dict | None, autocast: bool | str = "auto"):
     from torchrl_hdt.collectors.online import EpsilonGreedy
     from torchrl_hdt.modules import RolloutContext, inject_adapters, make_dt_actor
-    from torchrl_hdt.presets import get_preset
+    from torchrl_hdt.presets import get_model
 
     torch.manual_seed(0)
-    spec = get_preset("hdt")
+    spec = get_model("hdt")
     if size is None:
         dt = spec.backbone.build(suite.obs_dim, suite.act_dim)
     else:

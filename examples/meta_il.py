@@ -1,16 +1,18 @@
 """HDT meta-IL end to end: expert data -> DT pre-training -> hypernetwork -> fine-tuning the
 adapters on the one demonstration's expert actions (Algorithm 4; no online episodes).
 
-    python examples/meta_il.py            # PointMaze, small preset, every test task
+    python examples/meta_il.py                     # PointMaze, small training preset, every test task
+    python examples/meta_il.py il.lr=1e-3 seeds=[0,1,2]   # Hydra overrides
 
-Every stage resumes from its checkpoint in ``--run-dir``. ``--help`` lists the flags.
+The config is ``examples/configs/meta_il.yaml``; ``--help`` prints every key. Every stage resumes
+from its checkpoint in ``run_dir``.
 """
 from __future__ import annotations
 
 import logging
 import random
+import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,19 +22,19 @@ from torchrl.record.loggers.csv import CSVLogger
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.train.distributed import is_main
-from torchrl_hdt.train.pipeline import (PipelineArgs, adaptation_tasks, parse_args, pipeline_config, run_main,
-                                        run_offline, suite_kwargs)
+from torchrl_hdt.train.pipeline import adaptation_tasks, example_config, print_help, run_main, run_offline, suite_kwargs
 from torchrl_hdt.train.report import print_table, save_results, task_rows
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 
-
-@dataclass
-class Args(PipelineArgs):
-    """HDT meta-IL: adapt to unseen tasks from one demonstration with expert actions."""
+CONFIGS = Path(__file__).resolve().parent / "configs"
 
 
-def main() -> None:
-    args = parse_args(Args)
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if print_help(__doc__, CONFIGS, "meta_il", argv):
+        return
+    # configuration, checked before any work starts
+    cfg, args, choices = example_config(CONFIGS, "meta_il", argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     log = logging.getLogger("meta_il")
     tic = time.perf_counter()
@@ -42,9 +44,7 @@ def main() -> None:
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
 
-    # configuration, checked before any work starts
     run_dir = Path(args.run_dir)
-    cfg = pipeline_config(args)
     torch.set_num_threads(args.threads)
     kwargs = suite_kwargs(args)
     tasks = adaptation_tasks(get_suite(args.suite, **kwargs), cfg, args.tasks)
@@ -64,9 +64,10 @@ def main() -> None:
         if not is_main():  # under torchrun: rank 0 writes the table and the files
             return
         # 5. the table and results.json
-        meta = {"suite": args.suite, "preset": args.preset, "model": cfg.model, "init": args.init,
+        meta = {"suite": args.suite, "training": choices["training"], "model": cfg.model_name, "init": args.init,
                 "seeds": args.seeds, "config": cfg.to_dict(), "wall_time_s": round(time.perf_counter() - tic, 1)}
-        print_table(rows, f"meta-IL on {args.suite}, {cfg.model} ({args.init} init), preset {args.preset}",
+        print_table(rows, f"meta-IL on {args.suite}, {cfg.model_name} ({args.init} init), "
+                          f"training preset {choices['training']}",
                     columns=(("task", "task"), ("before", "success before"), ("after", "success after")))
         save_results(run_dir / "results_meta_il.json", rows, meta)
         save_results(adapt_dir / "results.json", rows, meta)  # kept per setting

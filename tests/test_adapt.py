@@ -6,15 +6,15 @@ import torch
 from torchrl_hdt.data.collect import collect
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.envs.suite import get_suite
-from torchrl_hdt.presets import build_model, get_preset
-from torchrl_hdt.train import (demo_without_actions, get_pipeline_preset, meta_il, meta_lfo,
+from torchrl_hdt.presets import build_model, get_model
+from torchrl_hdt.train import (demo_without_actions, get_training_preset, meta_il, meta_lfo,
                                prepare_adaptation, set_normalization)
 from torchrl_hdt.train.learner import Learner
 
 T = 30
 TEST_TASK = "s3_2-g1_1"
-CFG = get_pipeline_preset("tiny").replace(lfo_iterations=3, lfo_episodes_per_iteration=2,
-                                          lfo_updates_per_iteration=2, checkpoint_interval=1)
+CFG = get_training_preset("tiny").replace(lfo=dict(iterations=3, episodes_per_iteration=2, updates_per_iteration=2),
+                                          checkpoint_interval=1)
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def setup(tmp_path_factory):
             suite_kwargs={"max_episode_steps": T}, progress=False)
     dataset = ExpertDataset(root)
     suite = get_suite("pointmaze", max_episode_steps=T)
-    spec = get_preset("hdt-small")
+    spec = get_model("hdt-small")
     backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)
     set_normalization(dataset, backbone, hypernet)
     return suite, dataset, spec, backbone, hypernet
@@ -110,7 +110,7 @@ def test_meta_il_needs_actions_and_trains_only_psi(setup, tmp_path):
     ("hdt-ia3", "hypernet", 3 * 4 * 512), ("pdt", None, min(T, 150) * 7)])
 def test_what_each_baseline_fine_tunes(setup, preset, init, n_params):
     suite, dataset, _, _, _ = setup
-    spec = get_preset(preset)
+    spec = get_model(preset)
     backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)
     demo = dataset.demos(TEST_TASK)[0]
     adaptation = prepare_adaptation(spec, backbone, hypernet, demo, init=init or "hypernet")
@@ -134,21 +134,21 @@ def test_meta_lfo_imitates_exploration_only_in_successful_episodes(setup, tmp_pa
     # episode 0 of every iteration "succeeds", episode 1 does not
     monkeypatch.setattr(type(suite), "episode_success",
                         lambda self, r, s: torch.tensor([True, False]).repeat(r.shape[0] // 2))
-    cfg = CFG.replace(imitate_exploration="successful", eps=0.5)
+    cfg = CFG.replace(lfo=dict(imitate_exploration="successful", eps=0.5))
     meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo, cfg, tmp_path,
              progress=False)
-    assert len(drawn) == CFG.lfo_iterations * CFG.lfo_updates_per_iteration
+    assert len(drawn) == CFG.lfo.iterations * CFG.lfo.updates_per_iteration
     for explored, targets in drawn:
         explored = explored.squeeze(-1)
         assert explored[1::2].any()
         assert targets[0::2].all()  # the successful episodes' random actions are targets
         assert torch.equal(targets[1::2], ~explored[1::2])  # the failed ones' are context only
-    with pytest.raises(ValueError, match="imitate_exploration"):
-        CFG.replace(imitate_exploration="some")
+    with pytest.raises(ValueError, match="lfo.imitate_exploration"):
+        CFG.replace(lfo=dict(imitate_exploration="some"))
 
 
 @pytest.mark.parametrize("succeeded, updates", [([False, False], 0),
-                                                ([False, True], CFG.lfo_updates_per_iteration)])
+                                                ([False, True], CFG.lfo.updates_per_iteration)])
 def test_meta_lfo_trains_only_on_successful_episodes(setup, tmp_path, monkeypatch, succeeded, updates):
     from torchrl_hdt.collectors.online import OnlineEpisodeBuffer
 
@@ -162,17 +162,17 @@ def test_meta_lfo_trains_only_on_successful_episodes(setup, tmp_path, monkeypatc
                         lambda self, r, s: torch.tensor(succeeded).repeat(r.shape[0] // 2))
     adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
     before = snapshot(adaptation.trained)
-    out = meta_lfo(adaptation, suite, TEST_TASK, demo, CFG.replace(lfo_train_on="successful"), tmp_path,
+    out = meta_lfo(adaptation, suite, TEST_TASK, demo, CFG.replace(lfo=dict(train_on="successful")), tmp_path,
                    progress=False)
-    assert [h["updates"] for h in out["history"]] == [updates] * CFG.lfo_iterations
-    assert len(drawn) == updates * CFG.lfo_iterations
+    assert [h["updates"] for h in out["history"]] == [updates] * CFG.lfo.iterations
+    assert len(drawn) == updates * CFG.lfo.iterations
     for where in drawn:  # only the episodes flagged successful, never a failed one
         assert torch.equal(where, torch.tensor(succeeded).repeat(where.numel() // 2))
     after = snapshot(adaptation.trained)[0]
     changed = any(not torch.equal(before[0][k], after[k]) for k in after)
     assert changed == (updates > 0)
-    with pytest.raises(ValueError, match="lfo_train_on"):
-        CFG.replace(lfo_train_on="best")
+    with pytest.raises(ValueError, match="lfo.train_on"):
+        CFG.replace(lfo=dict(train_on="best"))
 
 
 def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_policy(
@@ -196,14 +196,14 @@ def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_p
     monkeypatch.setattr(OnlineEpisodeBuffer, "sample_windows",
                         lambda self, *a: (drawn.append(a[-2].clone()), sample(self, *a))[1])
     monkeypatch.setattr(type(suite), "episode_success", lambda self, r, s: torch.ones(r.shape[0], dtype=torch.bool))
-    cfg = CFG.replace(lfo_train_on="improving", lfo_episodes_per_iteration=3, lfo_greedy_episodes=1)
+    cfg = CFG.replace(lfo=dict(train_on="improving", episodes_per_iteration=3, greedy_episodes=1))
     out = meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo, cfg,
                    tmp_path, progress=False)
     assert [h["greedy_return"] for h in out["history"]] == [5.0, 2.0, 9.0]
     assert [e[0].item() for e in explored] == [False] * 3  # the greedy env never explores
     expected = [[1, 0, 1], [1, 1, 1, 1, 1, 0], [0, 0, 0, 0, 0, 0, 1, 0, 1]]
-    n = cfg.lfo_updates_per_iteration
+    n = cfg.lfo.updates_per_iteration
     assert [w.int().tolist() for w in drawn] == [e for e in expected for _ in range(n)]
-    for bad in (dict(lfo_greedy_episodes=0), dict(lfo_greedy_episodes=3)):
-        with pytest.raises(ValueError, match="lfo_greedy_episodes"):
-            cfg.replace(**bad)
+    for bad in (dict(greedy_episodes=0), dict(greedy_episodes=3)):
+        with pytest.raises(ValueError, match="lfo.greedy_episodes"):
+            cfg.replace(lfo=bad)

@@ -13,21 +13,23 @@ from torchrl_hdt.data.collect import collect
 from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, episode_layout, write_json, write_task
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.lock import lock_directory
-from torchrl_hdt.train import demo_without_actions, get_pipeline_preset
+from torchrl_hdt.train import demo_without_actions, get_training_preset
 from torchrl_hdt.train.pipeline import adaptation_tasks, run_main, suite_kwargs
 from torchrl_hdt.train.runner import run_adaptation
 
-TINY = get_pipeline_preset("tiny")
+TINY = get_training_preset("tiny")
 
 
 @pytest.mark.parametrize("changes, name", [
-    (dict(lfo_train_on="best"), "lfo_train_on"), (dict(imitate_exploration="sometimes"), "imitate_exploration"),
-    (dict(eps=1.5), "eps"), (dict(eps=-0.1), "eps"), (dict(context=0), "context"),
-    (dict(autocast="maybe"), "autocast"), (dict(lfo_greedy_episodes=2), "lfo_greedy_episodes"),
-    (dict(lfo_train_on="improving", lfo_greedy_episodes=0), "lfo_greedy_episodes"),
-    (dict(lfo_top_fraction=0.0), "lfo_top_fraction"), (dict(validation_tasks=-3), "validation_tasks"),
-    (dict(eval_episodes=0), "eval_episodes"), (dict(lfo_iterations=-1), "lfo_iterations"),
-    (dict(batch_per_task=0), "batch_per_task")])
+    (dict(lfo=dict(train_on="best")), "lfo.train_on"),
+    (dict(lfo=dict(imitate_exploration="sometimes")), "lfo.imitate_exploration"),
+    (dict(lfo=dict(eps=1.5)), "lfo.eps"), (dict(lfo=dict(eps=-0.1)), "lfo.eps"), (dict(context=0), "context"),
+    (dict(autocast="maybe"), "autocast"), (dict(lfo=dict(greedy_episodes=2)), "lfo.greedy_episodes"),
+    (dict(lfo=dict(train_on="improving", greedy_episodes=0)), "lfo.greedy_episodes"),
+    (dict(lfo=dict(top_fraction=0.0)), "lfo.top_fraction"), (dict(data=dict(validation_tasks=-3)), "data.validation_tasks"),
+    (dict(eval=dict(episodes=0)), "eval.episodes"), (dict(lfo=dict(iterations=-1)), "lfo.iterations"),
+    (dict(offline=dict(batch_per_task=0)), "offline.batch_per_task"), (dict(log=dict(logger="visdom")), "log.logger"),
+    (dict(il=dict(lr="fast")), "il.lr takes a float")])
 def test_config_refuses_bad_settings(changes, name):
     with pytest.raises(ValueError, match=name):
         TINY.replace(**changes)
@@ -329,12 +331,14 @@ def test_dt_actor_names_the_bad_window_entry(change, match):
 
 
 @pytest.mark.parametrize("argv, match", [
-    (["--model", "nope"], "unknown (model )?preset 'nope'"), (["--set", "model=nope"], "unknown (model )?preset 'nope'"),
-    (["--init", "nope"], "--init must be hypernet"), (["--seeds", "-1"], "--seeds must be distinct and >= 0"),
-    (["--seeds", "1", "1"], "--seeds must be distinct"), (["--threads", "0"], "--threads must be >= 1"),
-    (["--workers", "0"], "--workers must be >= 1"), (["--episode-steps", "-5"], "--episode-steps must be >= 0")])
+    (["model=nope"], "Could not find 'model/nope'"), (["init=nope"], "init must be hypernet"),
+    (["seeds=[-1]"], "seeds must be distinct integers >= 0"), (["seeds=[1,1]"], "seeds must be distinct"),
+    (["threads=0"], "threads must be >= 1"), (["workers=0"], "workers must be >= 1"),
+    (["episode_steps=-5"], "episode_steps must be >= 0"), (["lfo.lr=fast"], "lfo.lr takes a float")])
 def test_example_options_are_refused_before_any_work(argv, match):
-    from torchrl_hdt.train.pipeline import PipelineArgs, parse_args, pipeline_config
+    from pathlib import Path
+
+    from torchrl_hdt.train.pipeline import example_config
 
     with pytest.raises(ValueError, match=match):
-        pipeline_config(parse_args(PipelineArgs, argv))
+        example_config(Path(__file__).parents[1] / "examples" / "configs", "meta_lfo", argv)

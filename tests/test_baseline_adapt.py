@@ -12,11 +12,11 @@ from torchrl_hdt.baselines.offline import BaselineOffline
 from torchrl_hdt.baselines.specs import get_baseline_preset
 from torchrl_hdt.collectors.online import make_rollout_env
 from torchrl_hdt.envs.suite import get_suite
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.protocol import episode_seeds
 
 T, TASK = 20, "s3_2-g1_1"
-CFG = get_pipeline_preset("tiny").replace(lfo_episodes_per_iteration=2, eval_episodes=2, lfo_greedy_episodes=1)
+CFG = get_training_preset("tiny").replace(lfo=dict(episodes_per_iteration=2, greedy_episodes=1), eval=dict(episodes=2))
 SUITE = get_suite("pointmaze", max_episode_steps=T)
 
 
@@ -49,7 +49,7 @@ def test_meta_il_fine_tunes_every_network_of_a_copy_only(algorithm, tmp_path):
     source = state(off.agent)
     adaptation = BaselineAdaptation(off.new_agent(), SUITE)
     assert all(torch.equal(v, source[k]) for k, v in state(adaptation.agent).items())  # a faithful copy
-    adaptation.meta_il(demo(), CFG.replace(il_iterations=3), tmp_path, progress=False)
+    adaptation.meta_il(demo(), CFG.replace(il=dict(iterations=3)), tmp_path, progress=False)
     assert all(torch.equal(v, source[k]) for k, v in state(off.agent).items())  # the offline agent is untouched
     trained = {id(p) for p in adaptation.agent.parameters()}
     assert trained == {id(p) for p in adaptation.agent.loss.parameters()}  # everything the loss holds is trained
@@ -64,8 +64,8 @@ def test_meta_il_needs_the_demo_actions(tmp_path):
 def test_evaluation_is_greedy_and_seeded_per_episode(monkeypatch):
     seen = record_seeds(monkeypatch)
     adaptation, task = BaselineAdaptation(offline("iql").new_agent(), SUITE), SUITE.task(TASK)
-    env = make_rollout_env(SUITE, task, CFG.eval_episodes, 10.0)
-    seeds = episode_seeds(0, task.task_id, "eval-before", 0, CFG.eval_episodes)
+    env = make_rollout_env(SUITE, task, CFG.eval.episodes, 10.0)
+    seeds = episode_seeds(0, task.task_id, "eval-before", 0, CFG.eval.episodes)
     first, again = (adaptation.evaluate(task, 10.0, env, seeds) for _ in range(2))
     env.close()
     assert seen == [seeds, seeds] and first == again
@@ -75,16 +75,16 @@ def test_evaluation_is_greedy_and_seeded_per_episode(monkeypatch):
 def test_meta_lfo_collects_hdts_budget_with_hdts_seeds_and_resumes(monkeypatch, tmp_path):
     seen = record_seeds(monkeypatch)
     adaptation, task = BaselineAdaptation(offline("cql").new_agent(), SUITE), SUITE.task(TASK)
-    env = make_rollout_env(SUITE, task, CFG.lfo_episodes_per_iteration, 10.0)
+    env = make_rollout_env(SUITE, task, CFG.lfo.episodes_per_iteration, 10.0)
     before = [p.clone() for p in adaptation.agent.parameters()]
     out = adaptation.meta_lfo(SUITE, task, demo().exclude("action"), CFG, tmp_path, seed=3, progress=False, env=env)
     history = out["history"]
     assert [h["episodes"] for h in history] == [2, 4] and all(len(h["success"]) == 2 for h in history)
-    assert seen == [episode_seeds(3, task.task_id, "online", it, 2) for it in range(CFG.lfo_iterations)]
+    assert seen == [episode_seeds(3, task.task_id, "online", it, 2) for it in range(CFG.lfo.iterations)]
     assert all(not torch.equal(p, q) for p, q in zip(before, adaptation.agent.parameters()))
     again = adaptation.meta_lfo(SUITE, task, demo().exclude("action"), CFG, tmp_path, seed=3, progress=False, env=env)
     env.close()
-    assert again["resumed_from"] == CFG.lfo_iterations and again["history"] == history
+    assert again["resumed_from"] == CFG.lfo.iterations and again["history"] == history
 
 
 def test_bc_and_td3bc_have_no_meta_lfo(tmp_path):

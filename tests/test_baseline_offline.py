@@ -9,12 +9,12 @@ import torch
 from torchrl_hdt.baselines import adapt as baseline_adapt
 from torchrl_hdt.baselines.offline import baseline_key, run_baseline_offline
 from torchrl_hdt.baselines.specs import get_baseline_preset
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.protocol import episode_seeds, task_splits
 from torchrl_hdt.train.runner import TaskResult, run_adaptation
 
 T, TASK = 20, "s3_2-g1_1"
-CFG = get_pipeline_preset("tiny").replace(lfo_episodes_per_iteration=2, eval_episodes=2)
+CFG = get_training_preset("tiny").replace(lfo=dict(episodes_per_iteration=2), eval=dict(episodes=2))
 
 
 def spec(algorithm, **changes):
@@ -39,7 +39,7 @@ def iql(root):
 
 
 def test_trains_on_the_dts_training_split_with_its_statistics(iql):
-    train_tasks = task_splits(iql.suite, CFG.validation_tasks)["train"]
+    train_tasks = task_splits(iql.suite, CFG.data.validation_tasks)["train"]
     assert iql.splits["train"] == train_tasks and iql.stats["tasks"] == [t.name for t in train_tasks]
     assert torch.allclose(iql.agent.actor.module[0].obs_loc, torch.tensor(iql.stats["obs_loc"]))
 
@@ -77,7 +77,7 @@ def test_evaluation_uses_hdts_episode_seeds(root, tmp_path, monkeypatch):
     monkeypatch.setattr(baseline_adapt, "seed_episodes", lambda env, seeds: (seen.append(list(seeds)), real(env, seeds)))
     run_adaptation(bc, CFG.replace(model="bc"), "meta-il", [TASK], [0, 1], tmp_path, progress=False)
     tid = bc.suite.task(TASK).task_id
-    assert seen == [episode_seeds(s, tid, stage, 0, CFG.eval_episodes) for s in (0, 1)
+    assert seen == [episode_seeds(s, tid, stage, 0, CFG.eval.episodes) for s in (0, 1)
                     for stage in ("eval-before", "eval-after")]
 
 

@@ -6,7 +6,7 @@ import pytest
 from conftest import run_reproduce
 
 ARGS = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--tasks", "s3_2-g1_1", "--seeds", "0",
-        "--train-tasks", "1", "--methods", "bc", "iql", "--set", "pretrain_iterations=1", "--quiet"]
+        "--train-tasks", "1", "--methods", "bc", "iql", "offline.pretrain_iterations=1", "--quiet"]
 
 
 @pytest.fixture(scope="module")

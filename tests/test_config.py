@@ -1,38 +1,109 @@
 import pytest
 
-from torchrl_hdt.train.config import PIPELINE_PRESETS, PipelineConfig, get_pipeline_preset
+from torchrl_hdt.modules.specs import HDTSpec
+from torchrl_hdt.train.config import (LOGGERS, TRAINING_PRESETS, LfOConfig, PipelineConfig, get_training_preset)
+
+#: the flat settings before the groups, and where each lives now (meta-IL read lfo_lr: il.lr)
+FLAT = {"model": "model", "validation_tasks": "data.validation_tasks", "offline_tasks": "data.offline_tasks",
+        "episodes_per_task": "data.episodes_per_task", "demos_per_task": "data.demos_per_task",
+        "expert_noise": "data.expert_noise", "context": "context", "batch_per_task": "offline.batch_per_task",
+        "lr": "offline.lr", "weight_decay": "weight_decay", "warmup_steps": "offline.warmup_steps",
+        "grad_clip": "grad_clip", "autocast": "autocast", "device": "device",
+        "pretrain_iterations": "offline.pretrain_iterations", "hypernet_iterations": "offline.hypernet_iterations",
+        "updates_per_iteration": "offline.updates_per_iteration", "il_iterations": "il.iterations",
+        "il_batch_size": "il.batch_size", "lfo_iterations": "lfo.iterations",
+        "lfo_episodes_per_iteration": "lfo.episodes_per_iteration",
+        "lfo_updates_per_iteration": "lfo.updates_per_iteration", "lfo_batch_size": "lfo.batch_size",
+        "lfo_lr": "lfo.lr", "eps": "lfo.eps", "imitate_exploration": "lfo.imitate_exploration",
+        "lfo_train_on": "lfo.train_on", "lfo_top_fraction": "lfo.top_fraction",
+        "lfo_greedy_episodes": "lfo.greedy_episodes", "eval_episodes": "eval.episodes",
+        "checkpoint_interval": "checkpoint_interval"}
+#: the flat presets as they were (commit 37a2072), field by field
+OLD = {
+    "small": dict(model="hdt-small", episodes_per_task=10, demos_per_task=1, batch_per_task=4, lr=1e-3,
+                  warmup_steps=50, pretrain_iterations=40, hypernet_iterations=15, updates_per_iteration=10,
+                  il_iterations=50, lfo_iterations=5, lfo_episodes_per_iteration=10, lfo_updates_per_iteration=20,
+                  lfo_batch_size=64, lfo_lr=1e-3, eval_episodes=10, checkpoint_interval=10,
+                  imitate_exploration="selected", lfo_train_on="top", lfo_greedy_episodes=2),
+    "tiny": dict(model="hdt-small", episodes_per_task=2, demos_per_task=1, batch_per_task=2, lr=1e-3, warmup_steps=1,
+                 pretrain_iterations=2, hypernet_iterations=2, updates_per_iteration=2, il_iterations=2,
+                 il_batch_size=4, lfo_iterations=2, lfo_episodes_per_iteration=2, lfo_updates_per_iteration=2,
+                 lfo_batch_size=4, eval_episodes=2, checkpoint_interval=1, autocast=False),
+    "paper": {},
+}
+#: the flat defaults (the paper's), as they were
+DEFAULTS = dict(model="hdt", validation_tasks=-1, offline_tasks=0, episodes_per_task=1000, demos_per_task=1,
+                expert_noise=0.1, context=20, batch_per_task=16, lr=1e-4, weight_decay=1e-4, warmup_steps=1000,
+                grad_clip=0.25, autocast="auto", device="auto", pretrain_iterations=4000, hypernet_iterations=4000,
+                updates_per_iteration=10, il_iterations=200, il_batch_size=16, lfo_iterations=200,
+                lfo_episodes_per_iteration=20, lfo_updates_per_iteration=10, lfo_batch_size=16, lfo_lr=1e-4, eps=0.2,
+                imitate_exploration=False, lfo_train_on="all", lfo_top_fraction=0.2, lfo_greedy_episodes=0,
+                eval_episodes=10, checkpoint_interval=50)
+
+
+def get(cfg, path):
+    for part in path.split("."):
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+@pytest.mark.parametrize("name", ["paper", "small", "tiny"])
+def test_nested_presets_equal_the_flat_ones_field_by_field(name):
+    cfg, old = get_training_preset(name), {**DEFAULTS, **OLD[name]}
+    assert set(old) == set(FLAT)
+    for flat, path in FLAT.items():
+        value = get(cfg, path)
+        assert value == old[flat] and type(value) is type(old[flat]), (flat, path, value, old[flat])
+    assert cfg.il.lr == old["lfo_lr"]  # meta-IL fine-tuned at the adapters' lfo_lr before it had its own
+    assert (cfg.log.logger, cfg.log.videos) == ("csv", 0)
+
+
+def test_every_nested_field_is_accounted_for():
+    leaves = {f"{k}.{kk}" if isinstance(v, dict) else k for k, v in PipelineConfig().to_dict().items()
+              for kk in (v if isinstance(v, dict) else [None])}
+    assert leaves - set(FLAT.values()) == {"il.lr", "log.logger", "log.videos"}
 
 
 def test_paper_preset_is_the_papers_budget():
-    cfg = get_pipeline_preset("paper")
-    assert cfg.lfo_iterations * cfg.lfo_episodes_per_iteration == 4000
-    assert (cfg.context, cfg.batch_per_task, cfg.eps) == (20, 16, 0.2)
+    cfg = get_training_preset("paper")
+    assert cfg.lfo.iterations * cfg.lfo.episodes_per_iteration == 4000
+    assert (cfg.context, cfg.offline.batch_per_task, cfg.lfo.eps) == (20, 16, 0.2)
 
 
 def test_unknown_preset():
-    with pytest.raises(ValueError, match="unknown pipeline preset"):
-        get_pipeline_preset("huge")
+    with pytest.raises(ValueError, match="unknown training preset 'huge'"):
+        get_training_preset("huge")
 
 
-def test_override_parses_by_field_type():
-    lr = PIPELINE_PRESETS["small"].lfo_lr
-    cfg = PIPELINE_PRESETS["small"].override(
-        ["lfo_lr=3e-3", "lfo_updates_per_iteration=40", "eps=0", "model=hdt", "autocast=false",
-         "imitate_exploration=successful"])
-    assert cfg.lfo_lr == 3e-3 and isinstance(cfg.lfo_lr, float)
-    assert cfg.lfo_updates_per_iteration == 40
-    assert cfg.eps == 0.0 and isinstance(cfg.eps, float)
-    assert cfg.model == "hdt" and cfg.autocast is False and cfg.imitate_exploration == "successful"
-    assert PIPELINE_PRESETS["small"].lfo_lr == lr != 3e-3  # the preset itself is not changed
+def test_replace_merges_a_group_and_leaves_the_preset_alone():
+    small = TRAINING_PRESETS["small"]
+    cfg = small.replace(lfo={"lr": 3, "updates_per_iteration": 40}, il={"lr": 5e-4})
+    assert cfg.lfo.lr == 3.0 and isinstance(cfg.lfo.lr, float) and cfg.lfo.updates_per_iteration == 40
+    assert cfg.lfo.batch_size == small.lfo.batch_size and cfg.il.lr == 5e-4 and cfg.il.iterations == 50
+    assert small.lfo.lr == 1e-3  # frozen: the preset itself is not changed
+    assert cfg.replace(lfo=LfOConfig()).lfo == LfOConfig()
 
 
-@pytest.mark.parametrize("item, match", [
-    ("nope=1", "unknown setting 'nope'"),
-    ("lfo_lr", "expected key=value"),
-    ("lfo_iterations=1.5", "lfo_iterations takes a int"),
-    ("lfo_lr=fast", "lfo_lr takes a float"),
+@pytest.mark.parametrize("values, match", [
+    ({"nope": 1}, "unknown setting 'nope'"), ({"lfo": {"lrr": 1}}, "unknown setting 'lfo.lrr'; available: lfo.iterations"),
+    ({"lfo": {"train_on": "best"}}, r"lfo.train_on must be one of \['all', 'top', 'successful', 'improving'\]"),
+    ({"lfo": {"iterations": 1.5}}, "lfo.iterations takes a int, got 1.5"),
+    ({"lfo": {"iterations": True}}, "lfo.iterations takes a int, got True"),
+    ({"lfo": {"lr": "fast"}}, "lfo.lr takes a float, got 'fast'"),
+    ({"lfo": {"episodes_per_iteration": 4, "greedy_episodes": 4}}, r"lfo.greedy_episodes=4 must be in \[0, 4\)"),
+    ({"lfo": {"train_on": "improving"}}, "and >= 1 for lfo.train_on='improving'"),
+    ({"autocast": "yes"}, "autocast must be one of"), ({"device": "tpu"}, "device must be"),
+    ({"log": {"logger": "visdom"}}, "log.logger must be one of"), ({"log": {"videos": -1}}, "log.videos must be >= 0"),
+    ({"model": 3}, "model takes str or HDTSpec"), ({"model": {"backbone": {"size": 3}}}, "unknown BackboneSpec field 'size'"),
 ])
-def test_override_refuses_bad_assignments(item, match):
+def test_bad_settings_name_the_key(values, match):
     with pytest.raises(ValueError, match=match):
-        PipelineConfig().override([item])
+        PipelineConfig.from_dict(values)
 
+
+def test_from_dict_round_trips_and_builds_a_spec():
+    cfg = get_training_preset("small").replace(model=HDTSpec(name="mine"))
+    again = PipelineConfig.from_dict(cfg.to_dict())
+    assert again == cfg and isinstance(again.model, HDTSpec) and again.model_name == "mine"
+    assert get_training_preset("small").model_name == "hdt-small"
+    assert set(LOGGERS) == {"csv", "tensorboard", "wandb", "mlflow"}

@@ -4,7 +4,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_hdt.device import module_device, resolve_device, to_device
-from torchrl_hdt.train import PipelineConfig, get_pipeline_preset
+from torchrl_hdt.train import PipelineConfig, get_training_preset
 
 CUDA = torch.cuda.is_available()
 
@@ -51,7 +51,7 @@ def test_pipeline_runs_on_the_gpu(tmp_path):
     from torchrl_hdt.train.pipeline import run_offline
     from torchrl_hdt.train.runner import run_adaptation
 
-    cfg = get_pipeline_preset("tiny").replace(device="cuda")
+    cfg = get_training_preset("tiny").replace(device="cuda")
     off = run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", workers=1, progress=False,
                       suite_kwargs={"max_episode_steps": 20})
     assert module_device(off.backbone).type == "cuda" and module_device(off.hypernet).type == "cuda"

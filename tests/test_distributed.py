@@ -12,11 +12,11 @@ from torchrl_hdt.data.collect import collect
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.data.sampler import MultiTaskSampler
 from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.distributed import all_reduce_gradients, world
 from torchrl_hdt.train.offline import fit_offline
 
-CFG = get_pipeline_preset("tiny").replace(batch_per_task=4, updates_per_iteration=2, warmup_steps=1,
+CFG = get_training_preset("tiny").replace(offline=dict(batch_per_task=4, updates_per_iteration=2, warmup_steps=1),
                                           checkpoint_interval=1, autocast=False)
 TASKS = ["s3_3-g1_1", "s4_4-g2_2"]
 
@@ -24,14 +24,14 @@ FIT = """
 import sys, torch
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.distributed import init_distributed, is_main, world
 from torchrl_hdt.train.offline import fit_offline
 
 data, out, iterations = sys.argv[1], sys.argv[2], [int(i) for i in sys.argv[3].split(",")]
 torch.set_num_threads(1)
 init_distributed(torch.device("cpu"))
-cfg = get_pipeline_preset("tiny").replace(batch_per_task=4, updates_per_iteration=2, warmup_steps=1,
+cfg = get_training_preset("tiny").replace(offline=dict(batch_per_task=4, updates_per_iteration=2, warmup_steps=1),
                                           checkpoint_interval=1, autocast=False)
 torch.manual_seed(1 + world()[0])  # ranks start apart: rank 0's weights must reach every rank
 dt = DecisionTransformer(6, 2, embed_dim=32, n_layers=2, dropout=0.0)
@@ -105,14 +105,14 @@ def test_one_process_reduction_is_the_mean():
 
 PIPELINE = """
 import json, sys, torch
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.pipeline import run_offline
 from torchrl_hdt.train.runner import run_adaptation
 
 run_dir, data = sys.argv[1], sys.argv[2]
 torch.set_num_threads(1)
-cfg = get_pipeline_preset("tiny")
+cfg = get_training_preset("tiny")
 off = run_offline("pointmaze", cfg, run_dir, data, workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
 results = run_adaptation(off, cfg, "meta-il", ["s3_2-g1_1", "s3_4-g1_6"], [0, 1], run_dir + "/adapt", progress=False)
 if is_main():

@@ -1,4 +1,5 @@
-"""The examples end to end (tiny preset, short episodes, one test task): minutes, not more."""
+"""The examples end to end (tiny training preset, short episodes, one test task): minutes, not more;
+their options are Hydra overrides of examples/configs/."""
 import json
 import subprocess
 import sys
@@ -7,23 +8,24 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMON = ["--preset", "tiny", "--episode-steps", "25", "--workers", "1", "--tasks", "s3_2-g1_1"]
+COMMON = ["training=tiny", "episode_steps=25", "workers=1", "tasks=[s3_2-g1_1]"]
 
 
-def run(script, run_dir, *extra):
-    return subprocess.run([sys.executable, str(ROOT / "examples" / script), "--run-dir", str(run_dir),
-                           *COMMON, *extra], capture_output=True, text=True, timeout=900)
+def run(script, run_dir, *extra, cwd=None):
+    return subprocess.run([sys.executable, str(ROOT / "examples" / script), f"run_dir={run_dir}",
+                           *COMMON, *extra], capture_output=True, text=True, timeout=900, cwd=cwd)
 
 
 @pytest.fixture(scope="module")
 def lfo_run(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp("run")
-    return run_dir, run("meta_lfo.py", run_dir)
+    run_dir, cwd = tmp_path_factory.mktemp("run"), tmp_path_factory.mktemp("cwd")
+    return run_dir, run("meta_lfo.py", run_dir, cwd=cwd), cwd
 
 
 def test_meta_lfo_end_to_end(lfo_run):
-    run_dir, proc = lfo_run
+    run_dir, proc, cwd = lfo_run
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert list(cwd.iterdir()) == []  # Hydra wrote nothing where it ran (no outputs/, .hydra/, log file)
     assert "success before" in proc.stdout and "s3_2-g1_1" in proc.stdout
     results = json.loads((run_dir / "results.json").read_text())
     (task,) = results["tasks"]
@@ -35,7 +37,7 @@ def test_meta_lfo_end_to_end(lfo_run):
 
 
 def test_rerun_is_a_noop_and_reproduces_the_table(lfo_run):
-    run_dir, first = lfo_run
+    run_dir, first, _ = lfo_run
     again = run("meta_lfo.py", run_dir)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "resuming" in again.stderr and "iterations in" not in again.stderr
@@ -44,37 +46,44 @@ def test_rerun_is_a_noop_and_reproduces_the_table(lfo_run):
 
 
 def test_meta_il_end_to_end(lfo_run):
-    run_dir, _ = lfo_run  # reuses the data and the offline checkpoints
+    run_dir, _, _ = lfo_run  # reuses the data and the offline checkpoints
     proc = run("meta_il.py", run_dir)
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results_meta_il.json").read_text())
     assert results["tasks"][0]["task"] == "s3_2-g1_1"
 
 
-def test_bad_flags_fail_clearly(tmp_path):
-    proc = run("meta_lfo.py", tmp_path, "--suite", "no-such-suite")
+def test_bad_options_fail_clearly(tmp_path):
+    proc = run("meta_lfo.py", tmp_path, "suite=no-such-suite")
     assert proc.returncode != 0 and "unknown suite" in proc.stderr
 
 
-def test_set_changes_a_setting_in_its_own_directory(lfo_run):
-    run_dir, _ = lfo_run
-    proc = run("meta_lfo.py", run_dir, "--set", "lfo_iterations=3", "eps=0.5")
+def test_an_override_changes_a_setting_in_its_own_directory(lfo_run):
+    run_dir, _, _ = lfo_run
+    proc = run("meta_lfo.py", run_dir, "lfo.iterations=3", "lfo.eps=0.5")
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
-    assert results["meta"]["config"]["eps"] == 0.5
+    assert results["meta"]["config"]["lfo"]["eps"] == 0.5 and results["meta"]["training"] == "tiny"
     assert len(results["tasks"][0]["seeds"][0]["curve"]) == 3  # not the 2-iteration result reused
     assert len(list((run_dir / "adapt").glob("*/results.json"))) == 2  # the default's and this one
 
 
-def test_set_refuses_unknown_settings(tmp_path):
-    proc = run("meta_lfo.py", tmp_path, "--set", "no_such_setting=1")
-    assert proc.returncode != 0 and "unknown setting 'no_such_setting'" in proc.stderr
+def test_unknown_settings_are_refused(tmp_path):
+    proc = run("meta_lfo.py", tmp_path, "no_such_setting=1")
+    assert proc.returncode != 0 and "Could not override 'no_such_setting'" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1  # one line, no traceback
+
+
+def test_help_lists_every_key(tmp_path):
+    proc = run("meta_lfo.py", tmp_path, "--help")
+    assert proc.returncode == 0 and "lfo:" in proc.stdout and "greedy_episodes: 0" in proc.stdout
+    assert "training=tiny" in proc.stdout and not (tmp_path / "data").exists()
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--tasks", "s3_3-g1_1"], "is a training task"), (["--tasks", "s3_2-g1_1,s3_2-g1_1"], "repeats"),
-    (["--tasks", "s9_9-g1_1"], "unknown task"), (["--budget", "3"], "--budget must be a positive multiple"),
-    (["--set", "lfo_train_on=best"], "lfo_train_on must be one of")])
+    (["tasks=[s3_3-g1_1]"], "is a training task"), (["tasks=[s3_2-g1_1,s3_2-g1_1]"], "repeats"),
+    (["tasks=[s9_9-g1_1]"], "unknown task"), (["budget=3"], "budget must be a positive multiple"),
+    (["lfo.train_on=best"], "lfo.train_on must be one of"), (["model=nope"], "Could not find 'model/nope'")])
 def test_bad_options_fail_before_any_work(tmp_path, extra, message):
     proc = run("meta_lfo.py", tmp_path, *[a for a in extra])
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]

@@ -1,8 +1,8 @@
 """The compared methods: one backbone size per scale, shared pre-training where the specs agree."""
 import pytest
 
-from torchrl_hdt.presets import get_preset
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.presets import get_model
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.methods import ABLATIONS, METHODS, SCALES, get_method
 from torchrl_hdt.train.pipeline import offline_keys
 from torchrl_hdt.envs.suite import get_suite
@@ -11,16 +11,16 @@ from torchrl_hdt.train.protocol import task_splits
 
 @pytest.mark.parametrize("scale", SCALES)
 def test_one_backbone_size_per_scale(scale):
-    sizes = {(s.embed_dim, s.n_layers, s.n_heads) for s in (get_preset(m.model(scale)).backbone for m in METHODS.values())}
+    sizes = {(s.embed_dim, s.n_layers, s.n_heads) for s in (get_model(m.model(scale)).backbone for m in METHODS.values())}
     assert len(sizes) == 1
 
 
 def test_methods_share_pretraining_unless_the_backbone_differs():
-    cfg, suite = get_pipeline_preset("small"), get_suite("pointmaze")
+    cfg, suite = get_training_preset("small"), get_suite("pointmaze")
     train = suite.tasks_in("train")
 
     def keys(name):
-        return offline_keys(cfg, get_preset(get_method(name).model("small")), {"suite": "pointmaze"}, train, 0)
+        return offline_keys(cfg, get_model(get_method(name).model("small")), {"suite": "pointmaze"}, train, 0)
 
     pretrain = {name: keys(name)[0] for name in (*METHODS, *ABLATIONS)}
     assert pretrain["hdt"] == pretrain["hdt-rand"] == pretrain["hdt-ia3"] == pretrain["dt"] == pretrain["hdt-hidden-4"]
@@ -35,11 +35,11 @@ def test_methods_share_pretraining_unless_the_backbone_differs():
 
 def test_the_few_training_tasks_ablation_pretrains_on_ten():
     method, suite = get_method("hdt-train-10"), get_suite("pointmaze")
-    cfg = get_pipeline_preset("small").replace(model=method.model("small"), **method.settings)
-    few = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)["train"]
-    full = task_splits(suite, cfg.validation_tasks)["train"]
+    cfg = get_training_preset("small").replace(model=method.model("small"), **method.settings)
+    few = task_splits(suite, cfg.data.validation_tasks, n_train=cfg.data.offline_tasks)["train"]
+    full = task_splits(suite, cfg.data.validation_tasks)["train"]
     assert len(few) == 10 and len(full) == 40
-    spec = get_preset(cfg.model)
+    spec = get_model(cfg.model)
     assert offline_keys(cfg, spec, {}, few, 0)[0] != offline_keys(cfg, spec, {}, full, 0)[0]
     assert get_method("hdt").settings == {}
 

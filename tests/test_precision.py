@@ -4,7 +4,7 @@ import torch
 from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
 from torchrl_hdt.objectives import ActionMSELoss
 from torchrl_hdt.precision import _cpu_flags, bf16_is_fast, resolve_autocast
-from torchrl_hdt.train.config import get_pipeline_preset
+from torchrl_hdt.train.config import get_training_preset
 from torchrl_hdt.train.learner import Learner
 
 
@@ -27,8 +27,8 @@ def test_unknown_device_types_are_not_fast():
 
 
 def test_presets_default_to_auto_and_learner_resolves_it():
-    assert get_pipeline_preset("paper").autocast == "auto"
-    assert get_pipeline_preset("small").autocast == "auto"
+    assert get_training_preset("paper").autocast == "auto"
+    assert get_training_preset("small").autocast == "auto"
     dt = DecisionTransformer(6, 2, embed_dim=32)
     learner = Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), autocast="auto")
     assert learner.autocast is bf16_is_fast("cpu")

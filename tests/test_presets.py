@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from torchrl_hdt.presets import PAPER_SIZES, PRESETS, count_parameters, get_preset
+from torchrl_hdt.presets import PAPER_SIZES, MODEL_PRESETS, count_parameters, get_model
 
 
 @pytest.mark.parametrize("name,bottleneck,layers,dim", [
@@ -31,14 +31,14 @@ def test_ia3_pdt_dt_counts():
     assert c["finetuned"] == c["dt"]
 
 
-def test_unknown_preset():
-    with pytest.raises(ValueError, match="unknown preset"):
-        get_preset("hdt-huge")
+def test_unknown_model_preset():
+    with pytest.raises(ValueError, match="unknown model preset"):
+        get_model("hdt-huge")
 
 
-def test_cli_json_has_every_preset():
+def test_cli_json_has_every_model_preset():
     out = subprocess.run([sys.executable, "-m", "torchrl_hdt.presets", "--json"], capture_output=True,
                          text=True, check=True).stdout
     data = json.loads(out)
-    assert set(data["presets"]) == set(PRESETS)
-    assert data["presets"]["hdt"]["finetuned"] == 69_632
+    assert set(data["models"]) == set(MODEL_PRESETS)
+    assert data["models"]["hdt"]["finetuned"] == 69_632

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from torchrl_hdt.envs.suite import get_suite
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.protocol import STAGES, episode_seeds, evenly_spaced, settings_key, task_splits, validation_size
 
 
@@ -48,9 +48,9 @@ def test_no_two_episodes_of_a_run_share_a_seed():
 
 
 def test_settings_key_changes_with_any_setting():
-    cfg = get_pipeline_preset("tiny")
+    cfg = get_training_preset("tiny")
     assert settings_key(cfg) == settings_key(cfg.replace())
-    assert len({settings_key(cfg), settings_key(cfg.replace(lr=0.5)), settings_key(cfg, "x")}) == 3
+    assert len({settings_key(cfg), settings_key(cfg.replace(offline=dict(lr=0.5))), settings_key(cfg, "x")}) == 3
 
 
 def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch):
@@ -65,7 +65,7 @@ def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch):
         seen.append({t.name for t in self.tasks})
 
     monkeypatch.setattr(sampler_module.MultiTaskSampler, "__init__", recording_init)
-    cfg = get_pipeline_preset("tiny")
+    cfg = get_training_preset("tiny")
     suite = get_suite("pointmaze")
     splits = task_splits(suite)
     off = pipeline.run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", workers=1, progress=False,
@@ -81,13 +81,13 @@ def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch):
 def test_a_changed_offline_setting_never_reuses_a_checkpoint(tmp_path):
     from torchrl_hdt.train.pipeline import run_offline
 
-    cfg = get_pipeline_preset("tiny")
+    cfg = get_training_preset("tiny")
     common = dict(workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
     run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
     first = {p.name for p in (tmp_path / "checkpoints").iterdir()}
     again = run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
     assert {p.name for p in (tmp_path / "checkpoints").iterdir()} == first  # same settings: reused
-    changed = run_offline("pointmaze", cfg.replace(lr=3e-4), tmp_path, tmp_path / "data", **common)
+    changed = run_offline("pointmaze", cfg.replace(offline=dict(lr=3e-4)), tmp_path, tmp_path / "data", **common)
     dirs = {p.name for p in (tmp_path / "checkpoints").iterdir()}
     assert len(dirs) == 4 and first < dirs and changed.key != again.key
     other_data = run_offline("pointmaze", cfg, tmp_path, tmp_path / "data25", workers=1, progress=False,

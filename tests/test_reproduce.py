@@ -74,7 +74,8 @@ def test_summary_reads_stored_rows(run, tmp_path):
 @pytest.mark.parametrize("extra, message", [
     (["--methods", "hdt", "sac"], "unknown method 'sac'"), (["--rules", "best"], "unknown meta-LfO rule"),
     (["--suite", "nope"], "unknown suite"), (["--tasks", "s3_3-g1_1"], "are not test tasks"),
-    (["--seeds", "0", "0"], "repeats"), (["--set", "lfo_train_on=best"], "lfo_train_on")])
+    (["--seeds", "0", "0"], "repeats"), (["lfo.train_on=best"], "lfo.train_on must be one of"), (["lfo.nope=1"], "lfo.nope"),
+    (["lfo.lr=fast"], "lfo.lr takes a float")])
 def test_bad_options_fail_at_once(tmp_path, extra, message):
     proc = reproduce(tmp_path, *extra)
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]

@@ -8,14 +8,14 @@ from torchrl.envs.transforms import ExcludeTransform
 
 from torchrl_hdt.collectors.online import make_rollout_env
 from torchrl_hdt.envs import suite as suite_module
-from torchrl_hdt.train import adapt, demo_without_actions, get_pipeline_preset, meta_lfo, prepare_adaptation
+from torchrl_hdt.train import adapt, demo_without_actions, get_training_preset, meta_lfo, prepare_adaptation
 from torchrl_hdt.train.pipeline import run_offline
 from torchrl_hdt.train.runner import TaskResult, adaptation_dir, run_adaptation
 from torchrl_hdt.train.selection import rule_settings
 
 T = 20
 TASK = "s3_2-g1_1"
-CFG = get_pipeline_preset("tiny").replace(lfo_episodes_per_iteration=2, eval_episodes=2)
+CFG = get_training_preset("tiny").replace(lfo=dict(episodes_per_iteration=2), eval=dict(episodes=2))
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,7 @@ def test_every_setting_runs_and_resumes(offline, tmp_path, setting):
     if setting == "meta-lfo":
         assert [c[0] for c in results[0].curve] == [2, 4]  # online episodes after each iteration
     if setting == "meta-il":
-        assert [c[0] for c in results[0].curve] == [0, 1, CFG.il_iterations]
+        assert [c[0] for c in results[0].curve] == [0, 1, CFG.il.iterations]
     if setting == "no-ft":
         assert all(r.before == r.after for r in results)
     again = run_adaptation(offline, CFG, setting, [TASK], [0, 1], tmp_path, progress=False, **kwargs)
@@ -77,7 +77,7 @@ def test_bad_arguments_fail_before_any_work(offline, tmp_path):
 def test_adaptation_dir_names_the_settings(offline, tmp_path):
     a = adaptation_dir(tmp_path, offline, CFG, "meta-lfo")
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(), "meta-lfo")
-    assert a != adaptation_dir(tmp_path, offline, CFG.replace(eps=0.5), "meta-lfo")
+    assert a != adaptation_dir(tmp_path, offline, CFG.replace(lfo=dict(eps=0.5)), "meta-lfo")
     assert a != adaptation_dir(tmp_path, offline, CFG, "meta-lfo", init="random")
 
 
@@ -86,9 +86,9 @@ def test_reward_only_rule_never_reads_success(offline, tmp_path, monkeypatch):
     success criterion that, like Meta-World's, needs that signal."""
     monkeypatch.setattr(type(offline.suite), "episode_success",
                         lambda self, reward, success: success.squeeze(-1).sum(-1) > 5)
-    cfg = CFG.replace(**rule_settings("reward", CFG.lfo_episodes_per_iteration), lfo_iterations=3)
+    cfg = CFG.replace(lfo=dict(rule_settings("reward", CFG.lfo.episodes_per_iteration), iterations=3))
     demo = demo_without_actions(offline.dataset.demos(TASK)[0])
-    env = make_rollout_env(offline.suite, TASK, cfg.lfo_episodes_per_iteration, float(demo["return_to_go"][0]))
+    env = make_rollout_env(offline.suite, TASK, cfg.lfo.episodes_per_iteration, float(demo["return_to_go"][0]))
     env.append_transform(ExcludeTransform("success"))
     adaptation = prepare_adaptation(offline.spec, offline.backbone, offline.hypernet, demo)
     psi = [p.detach().clone() for p in adaptation.parameters()]
@@ -101,5 +101,5 @@ def test_reward_only_rule_never_reads_success(offline, tmp_path, monkeypatch):
     # a privileged rule on the same env needs the signal the reward-only rule never read
     with pytest.raises(ValueError, match="success"):
         meta_lfo(prepare_adaptation(offline.spec, offline.backbone, offline.hypernet, demo), offline.suite,
-                 TASK, demo, cfg.replace(**rule_settings("success", 2)), tmp_path / "s", env=env, progress=False)
+                 TASK, demo, cfg.replace(lfo=rule_settings("success", 2)), tmp_path / "s", env=env, progress=False)
     env.close()

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from torchrl_hdt.train.selection import LFO_RULES, imitation_mask, rule_settings, select_episodes
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 
 
 def test_all_and_top_read_returns_only():
@@ -44,10 +44,10 @@ def test_imitation_mask():
 
 
 def test_named_rules_are_valid_settings():
-    cfg = get_pipeline_preset("small")
+    cfg = get_training_preset("small")
     for rule in LFO_RULES:
-        changed = cfg.replace(**rule_settings(rule, cfg.lfo_episodes_per_iteration))
-        assert changed.lfo_greedy_episodes < changed.lfo_episodes_per_iteration
-    assert rule_settings("reward", 1)["lfo_greedy_episodes"] == 0
+        changed = cfg.replace(lfo=rule_settings(rule, cfg.lfo.episodes_per_iteration))
+        assert changed.lfo.greedy_episodes < changed.lfo.episodes_per_iteration
+    assert rule_settings("reward", 1)["greedy_episodes"] == 0
     with pytest.raises(ValueError, match="unknown meta-LfO rule"):
         rule_settings("nope", 10)

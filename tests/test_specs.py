@@ -5,6 +5,7 @@ from torch import nn
 from torchrl_hdt.modules import (AdapterSpec, BackboneSpec, HDTSpec, HyperNetworkSpec,
                                  DecisionTransformerBlock, inject_adapters, make_hdt_actor,
                                  register_backbone, StateNormalizer)
+from torchrl_hdt.presets import MODEL_PRESETS
 from conftest import make_demo, make_window
 
 
@@ -72,3 +73,72 @@ def test_hydra_instantiates_a_spec_from_yaml():
     assert type(instantiate(OmegaConf.create(yaml), obs_dim=6, act_dim=2)).__name__ == "DecisionTransformer"
     backbone = instantiate(swapped, obs_dim=6, act_dim=2)
     assert isinstance(backbone, TinyBackbone) and backbone.hidden_dim == 32
+
+
+def _same_modules(a, b):
+    sa, sb = a.state_dict(), b.state_dict()
+    return type(a) is type(b) and sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+@pytest.mark.parametrize("name", list(MODEL_PRESETS))
+def test_instantiate_builds_every_model_preset_as_build_does(name):
+    pytest.importorskip("hydra")
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    spec = MODEL_PRESETS[name]
+    built = []
+    for make in (lambda: spec.build(6, 2), lambda: instantiate(spec, obs_dim=6, act_dim=2),
+                 lambda: instantiate(OmegaConf.create(OmegaConf.to_yaml(OmegaConf.structured(spec))),
+                                     obs_dim=6, act_dim=2)):  # through YAML text too
+        torch.manual_seed(0)
+        built.append(make())
+    for backbone, hypernet in built[1:]:
+        assert _same_modules(backbone, built[0][0])
+        assert (hypernet is None) == (spec.hypernet is None)
+        assert hypernet is None or _same_modules(hypernet, built[0][1])
+    assert HDTSpec.from_dict(OmegaConf.to_container(OmegaConf.structured(spec))) == spec
+
+
+def test_instantiate_builds_each_part():
+    pytest.importorskip("hydra")
+    from hydra.utils import instantiate
+
+    backbone = instantiate(BackboneSpec(embed_dim=16, n_layers=2, n_heads=2), obs_dim=6, act_dim=2)
+    assert (backbone.hidden_dim, backbone.n_layers) == (16, 2)
+    hypernet = instantiate(HyperNetworkSpec(embed_dim=8, z_dim=8), obs_dim=6, backbone=backbone,
+                           adapter=AdapterSpec("ia3"))
+    assert hypernet.kind == "ia3" and hypernet.n_layers == 2
+    modules = instantiate(AdapterSpec("adapter", 4), backbone=backbone)
+    assert len(modules) == 2 and all(block.adapter is m for block, m in zip(backbone.blocks, modules))
+    assert instantiate(AdapterSpec("none"), backbone=backbone) == []
+
+
+def test_build_honours_the_target():
+    calls = []
+
+    def mine(obs_dim, act_dim, **fields):
+        calls.append((obs_dim, act_dim, fields["name"], fields["embed_dim"]))
+        return TinyBackbone(obs_dim, act_dim, **fields)
+
+    import sys
+    sys.modules[__name__].mine = mine  # importable as tests' module attribute
+    spec = BackboneSpec(embed_dim=16, n_layers=2, _target_=f"{__name__}.mine")
+    assert isinstance(spec.build(6, 2), TinyBackbone) and calls == [(6, 2, "decision_transformer", 16)]
+    model, hypernet = HDTSpec(spec, AdapterSpec("adapter", 4), HyperNetworkSpec(embed_dim=8, z_dim=8)).build(6, 2)
+    assert isinstance(model, TinyBackbone) and hypernet.n_layers == 2 and len(calls) == 2
+
+
+@pytest.mark.parametrize("spec, build", [
+    (BackboneSpec(_target_="torchrl_hdt.nowhere.build"), lambda s: s.build(6, 2)),
+    (BackboneSpec(_target_="torchrl_hdt.modules.specs.no_such_builder"), lambda s: s.build(6, 2)),
+    (AdapterSpec(_target_="nowhere.build"), lambda s: s.build(nn.Linear(1, 1))),
+    (HDTSpec(_target_="torchrl_hdt.modules.specs.__doc__"), lambda s: s.build(6, 2))])
+def test_a_bogus_target_is_a_clear_error(spec, build):
+    with pytest.raises(ValueError, match=rf"{type(spec).__name__}._target_ '{spec._target_}' (cannot be imported|is not callable)"):
+        build(spec)
+
+
+def test_from_dict_refuses_unknown_fields():
+    with pytest.raises(ValueError, match="unknown AdapterSpec field 'size'"):
+        HDTSpec.from_dict({"adapter": {"kind": "adapter", "size": 3}})

@@ -1,11 +1,12 @@
-"""Model presets reproducing the paper's Tables 6-7, and their parameter counts.
+"""Model presets reproducing the paper's Tables 6-7, and their parameter counts (the training
+presets, how long each stage runs, are :data:`~torchrl_hdt.train.config.TRAINING_PRESETS`).
 
-``python -m torchrl_hdt.presets`` prints, for every preset, the DT, hypernetwork and fine-tuned
+``python -m torchrl_hdt.presets`` prints, for every model preset, the DT, hypernetwork and fine-tuned
 parameter counts (Meta-World sizes by default: 39-dim observations, 4-dim actions);
 ``--json`` prints one machine-readable object.
 
 Examples:
-    >>> counts = count_parameters(PRESETS["hdt"], obs_dim=39, act_dim=4)
+    >>> counts = count_parameters(MODEL_PRESETS["hdt"], obs_dim=39, act_dim=4)
     >>> counts["finetuned"]  # 4 blocks * (2 * 512 * 16 + 2 * 512)
     69632
 """
@@ -14,15 +15,17 @@ from __future__ import annotations
 import argparse
 import json
 
-from torchrl_hdt.modules.adapters import adapter_parameters, inject_adapters
+from dataclasses import replace
+
+from torchrl_hdt.modules.adapters import adapter_parameters
 from torchrl_hdt.modules.specs import AdapterSpec, BackboneSpec, HDTSpec
 
-__all__ = ["PRESETS", "get_preset", "build_model", "count_parameters", "PAPER_SIZES"]
+__all__ = ["MODEL_PRESETS", "get_model", "build_model", "count_parameters", "PAPER_SIZES"]
 
 _LARGE = dict(embed_dim=512, n_layers=4, n_heads=8)
 _SMALL = dict(embed_dim=128, n_layers=3, n_heads=1)
 
-PRESETS: dict[str, HDTSpec] = {
+_MODELS: dict[str, HDTSpec] = {
     "hdt": HDTSpec(BackboneSpec(**_LARGE), AdapterSpec("adapter", 16)),
     "hdt-medium": HDTSpec(BackboneSpec(embed_dim=128, n_layers=6, n_heads=4), AdapterSpec("adapter", 16)),
     "hdt-small": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("adapter", 16)),
@@ -44,6 +47,9 @@ PRESETS: dict[str, HDTSpec] = {
     "hdt-small-hidden-2": HDTSpec(BackboneSpec(**_SMALL), AdapterSpec("adapter", 2)),
 }
 
+#: the model presets, each spec named after its key
+MODEL_PRESETS: dict[str, HDTSpec] = {name: replace(spec, name=name) for name, spec in _MODELS.items()}
+
 #: the paper's numbers (Tables 6-7): DT, hypernetwork, fine-tuned parameters
 PAPER_SIZES = {
     "hdt": (13.1e6, 2.3e6, 69e3), "hdt-medium": (1.3e6, None, 26e3), "hdt-small": (0.7e6, None, 13e3),
@@ -55,28 +61,29 @@ PAPER_SIZES = {
 }
 
 
-def get_preset(name: str) -> HDTSpec:
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; available: {', '.join(PRESETS)}")
-    return PRESETS[name]
+def get_model(model: str | HDTSpec) -> HDTSpec:
+    """The spec of a model preset by name (a spec is returned as it is)."""
+    if isinstance(model, HDTSpec):
+        return model
+    if model not in MODEL_PRESETS:
+        raise ValueError(f"unknown model preset {model!r}; available: {', '.join(MODEL_PRESETS)}")
+    return MODEL_PRESETS[model]
 
 
 def build_model(spec: HDTSpec | str, obs_dim: int, act_dim: int):
-    """``(backbone, hypernet or None)`` for a spec or preset name."""
-    spec = get_preset(spec) if isinstance(spec, str) else spec
-    backbone = spec.backbone.build(obs_dim, act_dim)
-    hypernet = None if spec.hypernet is None else spec.hypernet.build(obs_dim, backbone, spec.adapter)
-    return backbone, hypernet
+    """``(backbone, hypernet or None)`` for a spec or model preset name (``spec.build``, which
+    calls its ``_target_``)."""
+    return get_model(spec).build(obs_dim, act_dim)
 
 
 def count_parameters(spec: HDTSpec | str, obs_dim: int = 39, act_dim: int = 4) -> dict[str, int]:
     """DT, hypernetwork and fine-tuned parameter counts of a model."""
-    spec = get_preset(spec) if isinstance(spec, str) else spec
+    spec = get_model(spec)
     backbone, hypernet = build_model(spec, obs_dim, act_dim)
     n_dt = sum(p.numel() for p in backbone.parameters())
     n_hyper = 0 if hypernet is None else sum(p.numel() for p in hypernet.parameters())
     if spec.finetune == "adapter":
-        inject_adapters(backbone, spec.adapter.kind, spec.adapter.bottleneck)
+        spec.adapter.build(backbone)
         n_ft = sum(p.numel() for p in adapter_parameters(backbone))
     elif spec.finetune == "prompt":
         n_ft = spec.backbone.prompt_length * (obs_dim + 1)
@@ -100,12 +107,12 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if args.obs_dim < 1 or args.act_dim < 1:
         parser.error(f"--obs-dim and --act-dim must be >= 1, got {args.obs_dim} and {args.act_dim}")
-    rows = {name: count_parameters(spec, args.obs_dim, args.act_dim) for name, spec in PRESETS.items()}
+    rows = {name: count_parameters(spec, args.obs_dim, args.act_dim) for name, spec in MODEL_PRESETS.items()}
     if args.json:
-        print(json.dumps({"obs_dim": args.obs_dim, "act_dim": args.act_dim, "presets": rows}, indent=1))
+        print(json.dumps({"obs_dim": args.obs_dim, "act_dim": args.act_dim, "models": rows}, indent=1))
         return
     print(f"obs_dim={args.obs_dim} act_dim={args.act_dim}")
-    head = f"{'preset':<14}{'DT':>10}{'paper':>9}{'hypernet':>10}{'paper':>9}{'fine-tuned':>12}{'paper':>9}{'%DT':>8}"
+    head = f"{'model':<14}{'DT':>10}{'paper':>9}{'hypernet':>10}{'paper':>9}{'fine-tuned':>12}{'paper':>9}{'%DT':>8}"
     print(head)
     print("-" * len(head))
     for name, c in rows.items():

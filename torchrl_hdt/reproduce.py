@@ -1,7 +1,7 @@
 """Reproduce the paper's comparison: every method, one command, an honest protocol.
 
     python -m torchrl_hdt.reproduce --suite pointmaze --scale small               # the test split
-    python -m torchrl_hdt.reproduce --suite pointmaze --scale small --split validation --set lfo_lr=1e-4
+    python -m torchrl_hdt.reproduce --suite pointmaze --scale small --split validation lfo.lr=1e-4
     python -m torchrl_hdt.reproduce --suite pointmaze --summary --json            # stored tables only
 
 For every method (HDT, HDT-Rand, HDT-IA3, PDT, DT; ``--methods``, which also takes the ablations and
@@ -17,6 +17,10 @@ tasks and held out of both offline stages; tune adaptation settings with ``--spl
 and report ``--split test`` once with the chosen ones. Every episode has its own seed. Everything
 resumes: run the same command again after an interruption.
 
+Pipeline settings are Hydra overrides after the flags (``lfo.lr=1e-4 eval.episodes=20``: the
+groups and fields of :class:`~torchrl_hdt.train.config.PipelineConfig`, checked before any work),
+applied to the ``--scale`` training preset.
+
 Writes ``<run-dir>/<suite>-<observation>-<scale>/results-<split>/``: ``table.md`` (the paper's
 Table 1 rows and per-task meta-LfO, Table 2), ``results.json`` (every row and every (task, seed)
 result), figures (success against online episodes, meta-IL against updates, per-task bars, t-SNE of
@@ -28,7 +32,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import shutil
+import sys
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -41,7 +47,8 @@ from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.train.adapt import demo_without_actions
-from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
+from torchrl_hdt.train.compose import compose_pipeline
+from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.figures import generated_adapters, plot_curves, plot_per_task, plot_tsne
 from torchrl_hdt.train.methods import ABLATIONS, BASELINES, METHODS, SCALES, get_method
@@ -58,10 +65,17 @@ DOCS = Path(__file__).resolve().parents[1] / "docs" / "results" / "reproduce"
 OBSERVATIONS = ("goal-observable", "goal-hidden")
 
 
+#: a Hydra override (``key=value``, ``+key=value``, ``++key=value``, ``~key``): anywhere among the flags
+OVERRIDE = re.compile(r"^(\+{1,2}|~)?[A-Za-z_][\w.@/-]*(=|$)")
+
+
 def parse_args(argv=None) -> argparse.Namespace:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    is_override = [not a.startswith("-") and OVERRIDE.match(a) and ("=" in a or a.startswith("~")) for a in argv]
+    overrides = [a for a, o in zip(argv, is_override) if o]
     p = argparse.ArgumentParser(prog="python -m torchrl_hdt.reproduce", description=__doc__.split("\n")[0])
     p.add_argument("--suite", default="pointmaze", help="pointmaze or metaworld-ml45 (default: pointmaze)")
-    p.add_argument("--scale", default="small", choices=SCALES, help="pipeline preset and model size (default: small)")
+    p.add_argument("--scale", default="small", choices=SCALES, help="training preset and model size (default: small)")
     p.add_argument("--observation", default="", choices=("", *OBSERVATIONS),
                    help="PointMaze: goal-observable (default) or goal-hidden; Meta-World is goal-hidden")
     p.add_argument("--methods", nargs="+", default=list(METHODS),
@@ -74,7 +88,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--tasks", default="", help="comma-separated subset of the split's tasks")
     p.add_argument("--train-tasks", type=int, default=10, help="training tasks evaluated for the Train column")
     p.add_argument("--il-curve", nargs="*", type=int, default=[], help="meta-IL update counts evaluated too")
-    p.add_argument("--set", nargs="*", default=[], help="pipeline settings KEY=VALUE (PipelineConfig fields)")
+    p.add_argument("overrides", nargs="*", default=[], metavar="key=value",
+                   help="pipeline settings as Hydra overrides, anywhere among the flags, e.g. lfo.lr=1e-4 "
+                        "(PipelineConfig groups and fields)")
     p.add_argument("--episode-steps", type=int, default=0, help="episode length (0: the suite's)")
     p.add_argument("--run-dir", default="runs/reproduce", help="data, checkpoints, results (default: runs/reproduce)")
     p.add_argument("--workers", type=int, default=2, help="expert collection processes")
@@ -83,7 +99,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--summary", action="store_true", help="print the stored tables, train nothing")
     p.add_argument("--json", action="store_true", help="with --summary: one JSON object {'rows': [...]}")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    return p.parse_args(argv)
+    args = p.parse_args([a for a, o in zip(argv, is_override) if not o])
+    args.overrides = overrides
+    return args
 
 
 def _observation(args) -> str:
@@ -135,9 +153,9 @@ def plan(args) -> Plan:
     suite_kwargs = {"goal_observable": observation == "goal-observable"} if args.suite == "pointmaze" else {}
     if args.episode_steps:
         suite_kwargs["max_episode_steps"] = args.episode_steps
-    base = get_pipeline_preset(args.scale).override(args.set)
+    base = compose_pipeline(args.scale, args.overrides)
     suite = get_suite(args.suite, **suite_kwargs)
-    splits = task_splits(suite, base.validation_tasks)
+    splits = task_splits(suite, base.data.validation_tasks)
     tasks = [t.name for t in splits[args.split]]
     if args.tasks:
         wanted = args.tasks.split(",")
@@ -200,7 +218,7 @@ def _compare(args, p: Plan) -> dict:
         for rule in rules:
             results = dict(shared)
             if rule is not None:
-                results["meta-lfo"] = run("meta-lfo", tasks, args.seeds, c=cfg.replace(**rule_settings(rule, cfg.lfo_episodes_per_iteration)))
+                results["meta-lfo"] = run("meta-lfo", tasks, args.seeds, c=cfg.replace(lfo=rule_settings(rule, cfg.lfo.episodes_per_iteration)))
                 spent.append(results["meta-lfo"])
             label = method.label + (f" [{rule}]" if rule and len(rules) > 1 else "")
             rows.append(summarize_row(results, rule=rule, **labels))
@@ -232,7 +250,7 @@ def _compare(args, p: Plan) -> dict:
     meta = {"suite": args.suite, "observation": observation, "scale": args.scale, "split": args.split,
             "tasks": tasks, "train_tasks_evaluated": train_evaluated, "seeds": args.seeds,
             "splits": {k: [t.name for t in v] for k, v in splits.items()},
-            "config": base.to_dict(), "set": args.set, "rules": {r: LFO_RULES[r] for r in args.rules},
+            "config": base.to_dict(), "overrides": args.overrides, "rules": {r: LFO_RULES[r] for r in args.rules},
             "machine": machine_summary(), "torch_threads": torch.get_num_threads(), "wall_time_s": timing,
             "adaptation_seconds": adapt_seconds,
             "tsne": tsne}

@@ -4,13 +4,13 @@
 As the paper's appendix has it, every parameter of a copy of the offline agent is fine-tuned (the
 actor, and the critics of the RL baselines), and the demonstration conditions nothing:
 
-* **meta-IL**: ``cfg.il_iterations`` updates of the baseline's own loss on the transitions of the
+* **meta-IL**: ``cfg.il.iterations`` updates of the baseline's own loss on the transitions of the
   one demonstration, its expert actions and rewards included;
 * **meta-LfO** (CQL and IQL only: the appendix runs BC and TD3+BC offline only): online RL, HDT's
-  budget: ``cfg.lfo_iterations`` iterations of ``cfg.lfo_episodes_per_iteration`` episodes
-  collected by TorchRL's ``Collector`` ε-greedily (``cfg.eps``, the first
-  ``cfg.lfo_greedy_episodes`` greedy) around the greedy action, each with its own seed
-  (:func:`~torchrl_hdt.train.protocol.episode_seeds`), then ``cfg.lfo_updates_per_iteration``
+  budget: ``cfg.lfo.iterations`` iterations of ``cfg.lfo.episodes_per_iteration`` episodes
+  collected by TorchRL's ``Collector`` ε-greedily (``cfg.lfo.eps``, the first
+  ``cfg.lfo.greedy_episodes`` greedy) around the greedy action, each with its own seed
+  (:func:`~torchrl_hdt.train.protocol.episode_seeds`), then ``cfg.lfo.updates_per_iteration``
   updates (HDT's count) on the online transitions collected so far; the demonstration is not read.
 
 Greedy evaluation rolls the deterministic policy out with the suite's success criterion, on the
@@ -64,7 +64,7 @@ class BaselineAdaptation:
 
     def meta_il(self, demo: TensorDictBase, cfg: PipelineConfig, directory: str | Path, seed: int = 0,
                 logger=None, progress: bool = True, name: str = "meta_il") -> dict:
-        """``cfg.il_iterations`` updates on the transitions of ``demo`` ``[H]`` (with its actions)."""
+        """``cfg.il.iterations`` updates on the transitions of ``demo`` ``[H]`` (with its actions)."""
         if "action" not in demo.keys():
             raise ValueError("meta-IL needs the demonstration's expert actions (no 'action' key)")
         buffer = transition_buffer(episode_transitions(demo[None].to_tensordict()), self.agent.spec.batch_size)
@@ -74,27 +74,27 @@ class BaselineAdaptation:
             return self.agent.update(buffer.sample())
 
         torch.manual_seed(seed)
-        return self._fit(name, directory, cfg.il_iterations, cfg, logger, progress, {}, step)
+        return self._fit(name, directory, cfg.il.iterations, cfg, logger, progress, {}, step)
 
     def meta_lfo(self, suite: Suite, task, demo: TensorDictBase, cfg: PipelineConfig, directory: str | Path,
                  seed: int = 0, logger=None, progress: bool = True, name: str = "meta_lfo", env=None) -> dict:
         """Online fine-tuning (see the module docstring) in ``env``, a batch of
-        ``cfg.lfo_episodes_per_iteration`` envs of ``task``; ``demo`` is not read.
+        ``cfg.lfo.episodes_per_iteration`` envs of ``task``; ``demo`` is not read.
 
         Returns the stage result; its ``history`` has, per iteration, the collected episodes'
         ``success_rate``, ``return``, the losses, ``episodes`` (online episodes so far) and the
         per-episode ``success`` flags, as HDT's meta-LfO."""
         if not self.agent.spec.online:
             raise ValueError(f"{self.agent.spec.algorithm} has no meta-LfO: the paper's appendix runs it offline only")
-        n_envs, horizon, n_greedy = cfg.lfo_episodes_per_iteration, suite.max_episode_steps, cfg.lfo_greedy_episodes
+        n_envs, horizon, n_greedy = cfg.lfo.episodes_per_iteration, suite.max_episode_steps, cfg.lfo.greedy_episodes
         if env is None or env.batch_size.numel() != n_envs:
             raise ValueError(f"meta-LfO needs a batch of {n_envs} envs of the task (make_rollout_env)")
         task = suite.task(task)
-        explore = EpsilonGreedy([0.0] * n_greedy + [cfg.eps] * (n_envs - n_greedy))
+        explore = EpsilonGreedy([0.0] * n_greedy + [cfg.lfo.eps] * (n_envs - n_greedy))
         policy = TensorDictSequential(self.agent.policy, explore)
         collector = make_collector(env, policy, horizon)
         buffer = transition_buffer(batch_size=self.agent.spec.batch_size,
-                                   capacity=cfg.lfo_iterations * n_envs * (horizon - 1))
+                                   capacity=cfg.lfo.iterations * n_envs * (horizon - 1))
 
         def step(it: int) -> dict:
             seeds = episode_seeds(seed, task.task_id, "online", it, n_envs)
@@ -106,7 +106,7 @@ class BaselineAdaptation:
             ok = episode_success(suite, data)
             buffer.extend(episode_transitions(data))
             self.agent.actor.train()
-            metrics = [self.agent.update(buffer.sample()) for _ in range(cfg.lfo_updates_per_iteration)]
+            metrics = [self.agent.update(buffer.sample()) for _ in range(cfg.lfo.updates_per_iteration)]
             return {"success_rate": None if ok is None else ok.float().mean().item(),
                     "return": data["next", "reward"].sum((-2, -1)).mean().item(),
                     **{k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]},
@@ -114,6 +114,6 @@ class BaselineAdaptation:
 
         torch.manual_seed(seed)
         try:
-            return self._fit(name, directory, cfg.lfo_iterations, cfg, logger, progress, {"buffer": buffer}, step)
+            return self._fit(name, directory, cfg.lfo.iterations, cfg, logger, progress, {"buffer": buffer}, step)
         finally:
             collector.shutdown(close_env=False)

@@ -5,7 +5,7 @@ The same data and split as the DT's pre-training: the expert dataset of the pipe
 training tasks less the validation split (:func:`~torchrl_hdt.train.protocol.task_splits`), one
 agent over all of them (the observation is the suite's agent observation, with no task or
 demonstration input: the paper's appendix gives these baselines none), the observation statistics
-of the training tasks only. It runs ``cfg.pretrain_iterations`` iterations of
+of the training tasks only. It runs ``cfg.offline.pretrain_iterations`` iterations of
 ``spec.updates_per_iteration`` updates as a resumable :class:`~torchrl_hdt.train.stage.Stage`;
 the checkpoint goes to ``<run_dir>/checkpoints/<algorithm>-<key>/``, keyed by what made it
 (:func:`baseline_key`).
@@ -67,12 +67,12 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     spec = get_baseline_preset(cfg.model) if spec is None else spec
     suite_kwargs = dict(suite_kwargs or {})
     suite = get_suite(suite_name, **suite_kwargs)
-    collect(suite_name, data_dir, episodes=cfg.episodes_per_task, demos=cfg.demos_per_task,
-            noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
+    collect(suite_name, data_dir, episodes=cfg.data.episodes_per_task, demos=cfg.data.demos_per_task,
+            noise=cfg.data.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
             suite_kwargs=suite_kwargs)
     dataset = ExpertDataset(data_dir)
     dataset.verify(hashes=True)
-    splits = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)
+    splits = task_splits(suite, cfg.data.validation_tasks, n_train=cfg.data.offline_tasks)
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
     meta = {k: v for k, v in dataset.meta.items() if k != "task_names"}
     key = baseline_key(spec, meta, train, seed)
@@ -91,6 +91,6 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
         return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
 
     torch.manual_seed(seed)
-    Stage(f"offline-{spec.algorithm}", directory, cfg.pretrain_iterations, cfg.checkpoint_interval, logger,
+    Stage(f"offline-{spec.algorithm}", directory, cfg.offline.pretrain_iterations, cfg.checkpoint_interval, logger,
           progress).run({"agent": agent}, step)
     return BaselineOffline(suite, dataset, spec, agent, stats, splits, key)

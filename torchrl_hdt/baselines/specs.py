@@ -3,9 +3,9 @@
 The paper's appendix runs BC, TD3+BC, CQL and IQL with d3rlpy; its defaults are two hidden layers
 of 256 units for every network, batches of 256 transitions, γ = 0.99, τ = 0.005, and these
 learning rates and loss settings. How long each trains comes from the pipeline preset
-(:mod:`torchrl_hdt.train.config`): ``pretrain_iterations`` offline iterations and
-``il_iterations`` meta-IL updates and ``lfo_iterations`` x ``lfo_episodes_per_iteration`` online
-episodes with ``lfo_updates_per_iteration`` updates after each iteration, as HDT gets;
+(:mod:`torchrl_hdt.train.config`): ``offline.pretrain_iterations`` offline iterations and
+``il.iterations`` meta-IL updates and ``lfo.iterations`` x ``lfo.episodes_per_iteration`` online
+episodes with ``lfo.updates_per_iteration`` updates after each iteration, as HDT gets;
 :attr:`BaselineSpec.updates_per_iteration` sets the updates of an offline iteration.
 
 Examples:

@@ -2,12 +2,19 @@
 
 They are plain dataclasses (the library runs without Hydra) shaped like TorchRL's Hydra configs
 (``torchrl/trainers/algorithms/configs``): each carries a ``_target_`` naming the function that
-builds it, so ``hydra.utils.instantiate(BackboneSpec(...), obs_dim=39, act_dim=4)`` and
-``BackboneSpec(...).build(39, 4)`` give the same module, and a YAML file can swap a backbone the way
-it configures any TorchRL model.
+builds it, called with the spec's other fields and the build's arguments, so
+``hydra.utils.instantiate(spec, **arguments)`` and ``spec.build(**arguments)`` give the same
+thing, and a YAML file can swap a backbone the way it configures any TorchRL model:
+
+* ``BackboneSpec(...).build(obs_dim, act_dim)``: the backbone;
+* ``AdapterSpec(...).build(backbone)``: adapters injected into its blocks (none for ``"none"``);
+* ``HyperNetworkSpec(...).build(obs_dim, backbone, adapter)``: the hypernetwork;
+* ``HDTSpec(...).build(obs_dim, act_dim)``: the whole model, ``(backbone, hypernetwork or None)``.
 
 Swapping the backbone: register a factory ``(obs_dim, act_dim, **sizes) -> nn.Module`` with
-:func:`register_backbone`. The adapter and hypernetwork machinery only relies on this contract:
+:func:`register_backbone` and name it in ``BackboneSpec.name`` (``"torchrl_gpt2"``, TorchRL's GPT2
+``DecisionTransformer``, is registered: :mod:`torchrl_hdt.modules.gpt2_backbone`), or point
+``_target_`` at your own builder. The adapter and hypernetwork machinery only relies on this contract:
 
 * ``hidden_dim`` and ``n_layers`` attributes, and ``blocks``: an iterable of modules with an
   ``adapter`` and an ``ia3`` slot that the block uses when set;
@@ -17,13 +24,14 @@ Swapping the backbone: register a factory ``(obs_dim, act_dim, **sizes) -> nn.Mo
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable
+import importlib
+from dataclasses import dataclass, field, fields
+from typing import Any, Callable, Mapping
 
 from torch import nn
 
 __all__ = ["BackboneSpec", "AdapterSpec", "HyperNetworkSpec", "HDTSpec", "register_backbone",
-           "build_backbone", "build_hypernetwork", "available_backbones"]
+           "build_backbone", "build_adapters", "build_hypernetwork", "build_hdt", "available_backbones"]
 
 _BACKBONES: dict[str, Callable[..., nn.Module]] = {}
 
@@ -47,19 +55,85 @@ def build_backbone(name: str = "decision_transformer", obs_dim: int | None = Non
     return _BACKBONES[name](obs_dim=obs_dim, act_dim=act_dim, **sizes)
 
 
-def build_hypernetwork(obs_dim: int, backbone: nn.Module, adapter: "AdapterSpec",
+def build_adapters(backbone: nn.Module, kind: str = "adapter", bottleneck: int = 16, **kwargs) -> list[nn.Module]:
+    """Injects ``kind`` adapters into every block of ``backbone`` (the ``_target_`` of
+    :class:`AdapterSpec`; ``kwargs`` go to :func:`~torchrl_hdt.modules.inject_adapters`); ``"none"``
+    injects nothing."""
+    from torchrl_hdt.modules.adapters import inject_adapters
+
+    return [] if kind == "none" else inject_adapters(backbone, kind, bottleneck, **kwargs)
+
+
+def build_hypernetwork(obs_dim: int, backbone: nn.Module, adapter: "AdapterSpec | Mapping",
                        embed_dim: int = 128, z_dim: int = 128, kernel_size: int = 3,
-                       max_timestep: int = 1000) -> nn.Module:
-    """Builds the hypernetwork that writes ``adapter``-kind weights for every block of ``backbone``."""
+                       max_timestep: int | None = None) -> nn.Module:
+    """Builds the hypernetwork that writes ``adapter``-kind weights for every block of ``backbone``
+    (timesteps scaled by ``max_timestep``, default: the backbone's)."""
     from torchrl_hdt.modules.hypernetwork import HyperNetwork
 
+    adapter = _as_spec(AdapterSpec, adapter)
+    max_timestep = getattr(backbone, "max_timestep", 1000) if max_timestep is None else max_timestep
     return HyperNetwork(obs_dim, backbone.hidden_dim, backbone.n_layers, adapter.bottleneck,
                         kind=adapter.kind, embed_dim=embed_dim, z_dim=z_dim,
                         kernel_size=kernel_size, max_timestep=max_timestep)
 
 
+def build_hdt(backbone: "BackboneSpec | Mapping", adapter: "AdapterSpec | Mapping",
+              hypernet: "HyperNetworkSpec | Mapping | None", finetune: str = "adapter", name: str = "", *,
+              obs_dim: int, act_dim: int) -> tuple[nn.Module, nn.Module | None]:
+    """``(backbone, hypernetwork or None)`` of a whole model (the ``_target_`` of :class:`HDTSpec`;
+    the parts may be specs or their fields, as Hydra passes them; ``name`` is a label)."""
+    spec = HDTSpec(backbone, adapter, hypernet, finetune, name)
+    model = spec.backbone.build(obs_dim, act_dim)
+    return model, None if spec.hypernet is None else spec.hypernet.build(obs_dim, model, spec.adapter)
+
+
+def _as_spec(cls, value):
+    """``value`` as a ``cls`` spec: a spec, ``None``, or a mapping of its fields (a dict, or an
+    OmegaConf config as Hydra passes it)."""
+    if value is None or isinstance(value, cls):
+        return value
+    if type(value).__module__.startswith("omegaconf"):
+        from omegaconf import OmegaConf
+
+        value = OmegaConf.to_container(value, resolve=True)
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{cls.__name__} expected a spec or a mapping of its fields, got {value!r}")
+    known = [f.name for f in fields(cls)]
+    unknown = [k for k in value if k not in known]
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} field {unknown[0]!r}; available: {', '.join(known)}")
+    return cls(**value)
+
+
+def _locate(path: str, owner: str) -> Callable:
+    module, _, attr = str(path).rpartition(".")
+    try:
+        target = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError, ValueError) as e:
+        raise ValueError(f"{owner}._target_ {path!r} cannot be imported ({type(e).__name__}: {e})") from None
+    if not callable(target):
+        raise ValueError(f"{owner}._target_ {path!r} is not callable")
+    return target
+
+
+class _Spec:
+    """``build(**arguments)`` calls ``_target_`` with the spec's fields (those not starting with
+    ``_``) and ``arguments``, as ``hydra.utils.instantiate`` does."""
+
+    def _call_target(self, **arguments) -> Any:
+        target = _locate(self._target_, type(self).__name__)
+        return target(**{f.name: getattr(self, f.name) for f in fields(self) if not f.name.startswith("_")},
+                      **arguments)
+
+    @classmethod
+    def from_dict(cls, values: Mapping):
+        """A spec from a mapping of its fields (nested specs too), e.g. a YAML node."""
+        return _as_spec(cls, values)
+
+
 @dataclass
-class BackboneSpec:
+class BackboneSpec(_Spec):
     """Names a backbone and its sizes: embedding, blocks, heads, context K, max episode length.
 
     Examples:
@@ -67,6 +141,10 @@ class BackboneSpec:
         >>> dt = spec.build(obs_dim=39, act_dim=4)
         >>> dt.n_layers, dt.hidden_dim
         (3, 128)
+        >>> BackboneSpec(_target_="torchrl_hdt.nowhere.build").build(39, 4)
+        Traceback (most recent call last):
+        ...
+        ValueError: BackboneSpec._target_ 'torchrl_hdt.nowhere.build' cannot be imported (ModuleNotFoundError: No module named 'torchrl_hdt.nowhere')
     """
 
     name: str = "decision_transformer"
@@ -80,50 +158,74 @@ class BackboneSpec:
     _target_: str = "torchrl_hdt.modules.specs.build_backbone"
 
     def build(self, obs_dim: int, act_dim: int) -> nn.Module:
-        sizes = {k: v for k, v in self.__dict__.items() if k not in ("name", "_target_")}
-        return build_backbone(self.name, obs_dim=obs_dim, act_dim=act_dim, **sizes)
+        return self._call_target(obs_dim=obs_dim, act_dim=act_dim)
 
 
 @dataclass
-class AdapterSpec:
+class AdapterSpec(_Spec):
     """What is fine-tuned inside the blocks: ``kind`` is ``"adapter"`` (HDT), ``"ia3"``
     (HDT-IA3) or ``"none"`` (DT, PDT); ``bottleneck`` is the adapter's ``d_h``."""
 
     kind: str = "adapter"
     bottleneck: int = 16
+    _target_: str = "torchrl_hdt.modules.specs.build_adapters"
 
     def __post_init__(self):
         if self.kind not in ("adapter", "ia3", "none"):
             raise ValueError(f"adapter kind must be 'adapter', 'ia3' or 'none', got {self.kind!r}")
 
+    def build(self, backbone: nn.Module, **kwargs) -> list[nn.Module]:
+        """Injects the adapters into ``backbone``'s blocks; returns them."""
+        return self._call_target(backbone=backbone, **kwargs)
+
 
 @dataclass
-class HyperNetworkSpec:
-    """Sizes of the hypernetwork (see :class:`~torchrl_hdt.modules.HyperNetwork`)."""
+class HyperNetworkSpec(_Spec):
+    """Sizes of the hypernetwork (see :class:`~torchrl_hdt.modules.HyperNetwork`); ``_recursive_``
+    is False: Hydra hands the ``adapter`` argument to :func:`build_hypernetwork` unbuilt."""
 
     embed_dim: int = 128
     z_dim: int = 128
     kernel_size: int = 3
+    _target_: str = "torchrl_hdt.modules.specs.build_hypernetwork"
+    _recursive_: bool = False
 
     def build(self, obs_dim: int, backbone: nn.Module, adapter: AdapterSpec) -> nn.Module:
-        return build_hypernetwork(obs_dim, backbone, adapter, self.embed_dim, self.z_dim,
-                                  self.kernel_size, getattr(backbone, "max_timestep", 1000))
+        return self._call_target(obs_dim=obs_dim, backbone=backbone, adapter=adapter)
 
 
 @dataclass
-class HDTSpec:
+class HDTSpec(_Spec):
     """A whole model of the paper's tables: backbone + what is fine-tuned + hypernetwork.
 
     ``finetune`` says which parameters adaptation updates: ``"adapter"`` (HDT, HDT-IA3, HDT-Rand),
-    ``"prompt"`` (PDT prompt-tuning) or ``"full"`` (DT fine-tuning).
+    ``"prompt"`` (PDT prompt-tuning) or ``"full"`` (DT fine-tuning). ``name`` is a label (directory
+    names, tables). ``_recursive_`` is False: Hydra hands the parts to :func:`build_hdt` unbuilt.
+
+    Examples:
+        >>> spec = HDTSpec(BackboneSpec(embed_dim=32, n_layers=2), AdapterSpec("adapter", 4),
+        ...                HyperNetworkSpec(embed_dim=8, z_dim=8))
+        >>> backbone, hypernet = spec.build(obs_dim=6, act_dim=2)
+        >>> type(backbone).__name__, type(hypernet).__name__
+        ('DecisionTransformer', 'HyperNetwork')
     """
 
     backbone: BackboneSpec = field(default_factory=BackboneSpec)
     adapter: AdapterSpec = field(default_factory=AdapterSpec)
     hypernet: HyperNetworkSpec | None = field(default_factory=HyperNetworkSpec)
     finetune: str = "adapter"
+    name: str = ""
+    _target_: str = "torchrl_hdt.modules.specs.build_hdt"
+    _recursive_: bool = False
+
+    def build(self, obs_dim: int, act_dim: int) -> tuple[nn.Module, nn.Module | None]:
+        """``(backbone, hypernetwork or None)``."""
+        return self._call_target(obs_dim=obs_dim, act_dim=act_dim)
 
     def __post_init__(self):
+        self.backbone = _as_spec(BackboneSpec, self.backbone)
+        self.adapter = _as_spec(AdapterSpec, self.adapter)
+        self.hypernet = _as_spec(HyperNetworkSpec, self.hypernet)
         if self.finetune not in ("adapter", "prompt", "full"):
             raise ValueError(f"finetune must be 'adapter', 'prompt' or 'full', got {self.finetune!r}")
         if self.finetune == "prompt" and self.backbone.prompt_length <= 0:
@@ -138,4 +240,11 @@ def _decision_transformer(obs_dim: int, act_dim: int, **sizes) -> nn.Module:
     return DecisionTransformer(obs_dim, act_dim, **sizes)
 
 
+def _torchrl_gpt2(obs_dim: int, act_dim: int, **sizes) -> nn.Module:
+    from torchrl_hdt.modules.gpt2_backbone import GPT2Backbone
+
+    return GPT2Backbone(obs_dim, act_dim, **sizes)
+
+
 register_backbone("decision_transformer", _decision_transformer)
+register_backbone("torchrl_gpt2", _torchrl_gpt2)

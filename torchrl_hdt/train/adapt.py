@@ -114,32 +114,32 @@ def meta_il(adaptation: Adaptation, demo: TensorDictBase, cfg: PipelineConfig, d
     Args:
         adaptation: from :func:`prepare_adaptation`.
         demo: the demonstration ``[H]`` WITH ``"action"``.
-        cfg: ``il_iterations``, ``il_batch_size``, ``lfo_lr`` (the adapters' learning rate).
+        cfg: its ``il`` group (``iterations``, ``batch_size``, ``lr``) and ``context``.
         directory: checkpoint directory (``<directory>/<name>.pt``).
     """
     if "action" not in demo.keys():
         raise ValueError("meta-IL needs the demonstration's expert actions (no 'action' key)")
     demo = demo.select("observation", "action", "return_to_go").to_tensordict()
-    learner = Learner(ActionMSELoss(adaptation.actor), adaptation.parameters(), lr=cfg.lfo_lr,
+    learner = Learner(ActionMSELoss(adaptation.actor), adaptation.parameters(), lr=cfg.il.lr,
                       weight_decay=cfg.weight_decay, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
 
     def step(_: int) -> dict:
         adaptation.actor.train()
-        batch = demo_batch(demo, cfg.il_batch_size, cfg.context, generator=generator)
+        batch = demo_batch(demo, cfg.il.batch_size, cfg.context, generator=generator)
         return {"loss": learner.update(batch)}
 
     torch.manual_seed(seed)
     state = {"trained": adaptation.trained, "learner": learner, "generator": GeneratorState(generator)}
-    return Stage(name, directory, cfg.il_iterations, cfg.checkpoint_interval, logger, progress).run(state, step)
+    return Stage(name, directory, cfg.il.iterations, cfg.checkpoint_interval, logger, progress).run(state, step)
 
 
 def make_lfo_policy(adaptation: Adaptation, suite: Suite, cfg: PipelineConfig, env) -> RolloutContext:
     """The rollout policy of meta-LfO: the adapted DT on the last K steps, then ε-greedy with the
-    first ``lfo_greedy_episodes`` envs of the batch greedy (``policy.exploration``)."""
-    n_envs, n_greedy = env.batch_size.numel(), cfg.lfo_greedy_episodes
+    first ``lfo.greedy_episodes`` envs of the batch greedy (``policy.exploration``)."""
+    n_envs, n_greedy = env.batch_size.numel(), cfg.lfo.greedy_episodes
     low, high = env.action_spec.space.low, env.action_spec.space.high
-    rates = [0.0] * n_greedy + [cfg.eps] * (n_envs - n_greedy)
+    rates = [0.0] * n_greedy + [cfg.lfo.eps] * (n_envs - n_greedy)
     explore = EpsilonGreedy(rates, low[0] if low.dim() > 1 else low, high[0] if high.dim() > 1 else high)
     return RolloutContext(adaptation.actor, cfg.context, suite.obs_dim, suite.act_dim,
                           exploration=explore, autocast=cfg.autocast)
@@ -162,24 +162,24 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
              name: str = "meta_lfo", env=None) -> dict:
     """Algorithm 2: online adaptation from a demonstration without actions.
 
-    Every iteration collects ``lfo_episodes_per_iteration`` whole episodes with TorchRL's
-    ``Collector`` (ε-greedy, but the first ``lfo_greedy_episodes`` greedy; conditioned on the
+    Every iteration collects ``lfo.episodes_per_iteration`` whole episodes with TorchRL's
+    ``Collector`` (ε-greedy, but the first ``lfo.greedy_episodes`` greedy; conditioned on the
     demo's return; every episode with its own seed, :func:`~torchrl_hdt.train.protocol.episode_seeds`),
     relabels their returns-to-go with their actual rewards (``Reward2GoTransform``) into the online
-    buffer, and runs ``lfo_updates_per_iteration`` adapter-only updates on windows of the stored
-    episodes that :func:`~torchrl_hdt.train.selection.select_episodes` picks (``lfo_train_on``),
+    buffer, and runs ``lfo.updates_per_iteration`` adapter-only updates on windows of the stored
+    episodes that :func:`~torchrl_hdt.train.selection.select_episodes` picks (``lfo.train_on``),
     imitating the actions :func:`~torchrl_hdt.train.selection.imitation_mask` allows
-    (``imitate_exploration``). With the reward-only rules (``"all"``, ``"top"`` and imitation
+    (``lfo.imitate_exploration``). With the reward-only rules (``"all"``, ``"top"`` and imitation
     other than ``"successful"``) training never reads ``("next", "success")``.
 
     Args:
         adaptation: from :func:`prepare_adaptation`.
         suite, task: the unseen task.
         demo: the demonstration ``[H]``; it must have NO ``"action"`` entry.
-        cfg: the ``lfo_*`` and ``eps`` settings.
+        cfg: its ``lfo`` group and ``context``.
         directory: checkpoint directory (``<directory>/<name>.pt``).
         seed: the adaptation seed.
-        env: an existing batch of ``lfo_episodes_per_iteration`` envs of ``task`` conditioned on
+        env: an existing batch of ``lfo.episodes_per_iteration`` envs of ``task`` conditioned on
             the demo's return (:func:`~torchrl_hdt.collectors.make_rollout_env`) to reuse.
 
     Returns:
@@ -190,7 +190,7 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     """
     if "action" in demo.keys():
         raise ValueError("meta-LfO must not see the demonstration's actions: pass it without 'action'")
-    n_envs, horizon, n_greedy = cfg.lfo_episodes_per_iteration, suite.max_episode_steps, cfg.lfo_greedy_episodes
+    n_envs, horizon, n_greedy = cfg.lfo.episodes_per_iteration, suite.max_episode_steps, cfg.lfo.greedy_episodes
     task = suite.task(task)
     demo = demo_without_actions(demo)
     target_return = float(demo["return_to_go"][0])
@@ -200,13 +200,13 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         raise ValueError(f"env has batch {tuple(env.batch_size)}, expected {n_envs} envs")
     policy = make_lfo_policy(adaptation, suite, cfg, env)
     collector = make_collector(env, policy, horizon)
-    buffer = OnlineEpisodeBuffer(cfg.lfo_iterations * n_envs, horizon)
+    buffer = OnlineEpisodeBuffer(cfg.lfo.iterations * n_envs, horizon)
     loss = ActionMSELoss(adaptation.actor)
     loss.set_keys(mask="target_mask")  # which executed actions are targets: imitation_mask
-    learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo_lr, weight_decay=cfg.weight_decay,
+    learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo.lr, weight_decay=cfg.weight_decay,
                       grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
-    needs_success = cfg.lfo_train_on in PRIVILEGED_RULES or cfg.imitate_exploration == "successful"
+    needs_success = cfg.lfo.train_on in PRIVILEGED_RULES or cfg.lfo.imitate_exploration == "successful"
 
     def step(it: int) -> dict:
         seeds = episode_seeds(seed, task.task_id, "online", it, n_envs)
@@ -221,12 +221,12 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         greedy = returns[:n_greedy].mean().item() if n_greedy else None
         stored = buffer.episodes if needs_success else buffer.episodes.exclude(("next", "success"))
         stored_success = episode_success(suite, stored) if needs_success else None
-        selected = select_episodes(cfg.lfo_train_on, stored["next", "reward"].sum((-2, -1)), greedy,
-                                   stored_success, cfg.lfo_top_fraction)
-        targets = imitation_mask(stored["explored"], cfg.imitate_exploration, selected, stored_success)
-        updates = cfg.lfo_updates_per_iteration if selected.any() else 0
+        selected = select_episodes(cfg.lfo.train_on, stored["next", "reward"].sum((-2, -1)), greedy,
+                                   stored_success, cfg.lfo.top_fraction)
+        targets = imitation_mask(stored["explored"], cfg.lfo.imitate_exploration, selected, stored_success)
+        updates = cfg.lfo.updates_per_iteration if selected.any() else 0
         adaptation.actor.train()
-        losses = [learner.update(buffer.sample_windows(cfg.lfo_batch_size, cfg.context, generator,
+        losses = [learner.update(buffer.sample_windows(cfg.lfo.batch_size, cfg.context, generator,
                                                        selected, targets)) for _ in range(updates)]
         return {"success_rate": None if ok is None else ok.float().mean().item(),
                 "return": returns.mean().item(), **({"greedy_return": greedy} if n_greedy else {}),
@@ -238,6 +238,6 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     state = {"trained": adaptation.trained, "learner": learner, "buffer": buffer,
              "generator": GeneratorState(generator)}
     try:
-        return Stage(name, directory, cfg.lfo_iterations, cfg.checkpoint_interval, logger, progress).run(state, step)
+        return Stage(name, directory, cfg.lfo.iterations, cfg.checkpoint_interval, logger, progress).run(state, step)
     finally:
         collector.shutdown(close_env=False)

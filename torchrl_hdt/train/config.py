@@ -1,176 +1,310 @@
-"""Training and adaptation hyperparameters: the paper's (appendix, "Hyper-parameters") and a small
-preset that runs the whole pipeline on a 2-core CPU.
+"""Training and adaptation hyperparameters, in typed groups, one per stage: the paper's (appendix,
+"Hyper-parameters") and training presets that run the whole pipeline on a 2-core CPU.
+
+* ``data``: the expert datasets and the task splits (read by the collection and the splits);
+* ``offline``: DT pre-training (Algorithm 3) and hypernetwork training (Algorithm 1);
+* ``il``: meta-IL (Algorithm 4); ``lfo``: meta-LfO (Algorithm 2);
+* ``eval``: the greedy evaluations before and after adaptation;
+* ``log``: the logger and the recorded test episodes;
+* top level, shared by every stage: ``model`` (a model preset name, see
+  :data:`~torchrl_hdt.presets.MODEL_PRESETS`, or an :class:`~torchrl_hdt.modules.HDTSpec`),
+  ``context`` (K), ``device``, ``autocast``, ``weight_decay``, ``grad_clip``,
+  ``checkpoint_interval``.
+
+Every setting is checked at construction (its type, its ``Literal`` options, the rules between
+settings), so a bad one fails before any stage runs, with a message naming it. On the command line
+the examples take the same names as Hydra overrides (``lfo.lr=1e-3``, see
+:mod:`torchrl_hdt.train.compose`).
 
 Examples:
-    >>> cfg = get_pipeline_preset("paper")
-    >>> cfg.context, cfg.batch_per_task, cfg.lr, cfg.lfo_episodes_per_iteration, cfg.eps
+    >>> cfg = get_training_preset("paper")
+    >>> cfg.context, cfg.offline.batch_per_task, cfg.offline.lr, cfg.lfo.episodes_per_iteration, cfg.lfo.eps
     (20, 16, 0.0001, 20, 0.2)
-    >>> cfg.lfo_iterations * cfg.lfo_episodes_per_iteration  # the online budget
+    >>> cfg.lfo.iterations * cfg.lfo.episodes_per_iteration  # the online budget
     4000
+    >>> cfg.replace(lfo={"lr": 1e-3}).lfo.lr, cfg.lfo.lr
+    (0.001, 0.0001)
+    >>> PipelineConfig.from_dict({"lfo": {"train_on": "best"}})
+    Traceback (most recent call last):
+    ...
+    ValueError: lfo.train_on must be one of ['all', 'top', 'successful', 'improving'], got 'best'
 """
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal, Mapping, Union, get_args, get_origin, get_type_hints
 
-__all__ = ["PipelineConfig", "PIPELINE_PRESETS", "get_pipeline_preset"]
+from torchrl_hdt.modules.specs import HDTSpec
+from torchrl_hdt.train.selection import IMITATE, TRAIN_ON
+
+__all__ = ["PipelineConfig", "DataConfig", "OfflineConfig", "ILConfig", "LfOConfig", "EvalConfig", "LogConfig",
+           "TRAINING_PRESETS", "get_training_preset", "LOGGERS"]
+
+LOGGERS = ("csv", "tensorboard", "wandb", "mlflow")
+Autocast = Literal[True, False, "auto"]
+
+
+def _checked(name: str, value: Any, hint: Any) -> Any:
+    """``value`` if it has the type ``hint`` (ints are taken for floats), else a ValueError naming
+    the setting ``name``."""
+    if get_origin(hint) is Literal:
+        if any(value == o and type(value) is type(o) for o in get_args(hint)):
+            return value
+        raise ValueError(f"{name} must be one of {list(get_args(hint))}, got {value!r}")
+    if get_origin(hint) is Union:
+        for option in get_args(hint):
+            try:
+                return _checked(name, value, option)
+            except ValueError:
+                pass
+        raise ValueError(f"{name} takes {' or '.join(getattr(o, '__name__', str(o)) for o in get_args(hint))}, "
+                         f"got {value!r}")
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if not isinstance(value, hint) or (hint in (int, float) and isinstance(value, bool)):
+        raise ValueError(f"{name} takes a {hint.__name__}, got {value!r}")
+    return value
+
+
+class _Group:
+    """A typed, frozen group of settings: types checked (and ints made floats) at construction,
+    then the group's own rules (:meth:`_rules`)."""
+
+    _name = ""
+
+    def __post_init__(self):
+        hints = get_type_hints(type(self), globals())
+        for f in fields(self):
+            object.__setattr__(self, f.name, _checked(self._key(f.name), getattr(self, f.name), hints[f.name]))
+        self._rules()
+
+    def _key(self, name: str) -> str:
+        return f"{self._name}.{name}" if self._name else name
+
+    def _rules(self) -> None:
+        pass
+
+    def _at_least(self, bound: int, *names: str) -> None:
+        for name in names:
+            if getattr(self, name) < bound:
+                raise ValueError(f"{self._key(name)} must be >= {bound}, got {getattr(self, name)}")
+
+    @classmethod
+    def from_dict(cls, values: Mapping) -> "_Group":
+        _refuse_unknown(cls, values)
+        return cls(**values)
+
+
+def _refuse_unknown(cls, values: Mapping) -> None:
+    known = [f.name for f in fields(cls)]
+    unknown = [k for k in values if k not in known]
+    if unknown:
+        prefix = f"{cls._name}." if cls._name else ""
+        raise ValueError(f"unknown setting {prefix + unknown[0]!r}; available: {', '.join(prefix + k for k in known)}")
 
 
 @dataclass(frozen=True)
-class PipelineConfig:
-    """Every knob of the four algorithms (defaults: the paper's)."""
+class DataConfig(_Group):
+    """The expert data and the task splits."""
 
-    model: str = "hdt"  #: model preset (see ``torchrl_hdt.presets``)
+    _name = "data"
     #: training tasks held out of both offline stages as the validation split (where adaptation
     #: settings are tuned); -1: a fifth of them (PointMaze 10 of 50, ML45 9 of 45)
     validation_tasks: int = -1
     #: training tasks the offline stages learn from, spread evenly over the rest of the training
     #: split (0: all of them; 10: the paper's "HDT-small-train" ablation)
     offline_tasks: int = 0
-    # expert data
     episodes_per_task: int = 1000  #: noisy expert episodes per training task (PointMaze: 100)
     demos_per_task: int = 1
     expert_noise: float = 0.1
-    # shared by every stage
-    context: int = 20  #: K
-    batch_per_task: int = 16  #: M
-    lr: float = 1e-4
-    weight_decay: float = 1e-4
-    warmup_steps: int = 1000
-    grad_clip: float = 0.25
-    #: bf16 autocast: True, False or "auto" (on where bf16 is fast: AMX, AVX512-BF16, bf16 GPUs)
-    autocast: bool | str = "auto"
-    #: where the models run: "auto" (CUDA when torch sees a GPU), "cpu", "cuda" or "cuda:N"; the
-    #: data and the envs stay on the CPU (see ``torchrl_hdt.device``)
-    device: str = "auto"
-    # Algorithm 3: DT pre-training, and Algorithm 1: hypernetwork training
+
+    def _rules(self):
+        self._at_least(1, "episodes_per_task", "demos_per_task")
+        self._at_least(0, "offline_tasks")
+        self._at_least(-1, "validation_tasks")
+
+
+@dataclass(frozen=True)
+class OfflineConfig(_Group):
+    """Algorithm 3 (DT pre-training) and Algorithm 1 (hypernetwork training)."""
+
+    _name = "offline"
     pretrain_iterations: int = 4000
     hypernet_iterations: int = 4000
     updates_per_iteration: int = 10
-    # Algorithm 4: meta-IL
-    il_iterations: int = 200
-    il_batch_size: int = 16
-    # Algorithm 2: meta-LfO
-    lfo_iterations: int = 200
-    lfo_episodes_per_iteration: int = 20
-    lfo_updates_per_iteration: int = 10
-    lfo_batch_size: int = 16
-    lfo_lr: float = 1e-4
+    batch_per_task: int = 16  #: M windows of every training task per update
+    lr: float = 1e-4
+    warmup_steps: int = 1000
+
+    def _rules(self):
+        self._at_least(1, "updates_per_iteration", "batch_per_task")
+        self._at_least(0, "pretrain_iterations", "hypernet_iterations", "warmup_steps")
+
+
+@dataclass(frozen=True)
+class ILConfig(_Group):
+    """Algorithm 4, meta-IL: updates of the fine-tuned parameters on the demonstration."""
+
+    _name = "il"
+    iterations: int = 200
+    batch_size: int = 16
+    lr: float = 1e-4
+
+    def _rules(self):
+        self._at_least(1, "batch_size")
+        self._at_least(0, "iterations")
+
+
+@dataclass(frozen=True)
+class LfOConfig(_Group):
+    """Algorithm 2, meta-LfO: online episodes and adapter updates."""
+
+    _name = "lfo"
+    iterations: int = 200
+    episodes_per_iteration: int = 20
+    updates_per_iteration: int = 10
+    batch_size: int = 16
+    lr: float = 1e-4
     eps: float = 0.2  #: ε-greedy exploration rate
     #: regress on the random actions of ε-greedy steps too: True (the paper's literal reading),
     #: False (they stay in the context but are no targets), "selected" (only in the episodes
-    #: ``lfo_train_on`` selected) or "successful" (only in episodes that succeeded); see
+    #: ``train_on`` selected) or "successful" (only in episodes that succeeded); see
     #: ``torchrl_hdt.train.selection.imitation_mask``
-    imitate_exploration: bool | str = False
+    imitate_exploration: Literal[IMITATE] = False
     #: which collected episodes the adapters learn from: "all" (the paper's), "top" (the best
-    #: ``lfo_top_fraction`` by return, at least as good as the greedy policy: reward-only),
+    #: ``top_fraction`` by return, at least as good as the greedy policy: reward-only),
     #: "successful" (episodes that met the success criterion) or "improving" (successful ones at
     #: least as good as the greedy policy); see ``torchrl_hdt.train.selection.select_episodes``
-    lfo_train_on: str = "all"
-    lfo_top_fraction: float = 0.2
+    train_on: Literal[TRAIN_ON] = "all"
+    top_fraction: float = 0.2
     #: of every iteration's episodes, this many are collected greedily (ε = 0), measuring the
-    #: current policy's own return (needed by ``lfo_train_on="improving"``); they count as online
+    #: current policy's own return (needed by ``train_on="improving"``); they count as online
     #: episodes like the others
-    lfo_greedy_episodes: int = 0
-    # evaluation
-    eval_episodes: int = 10
-    checkpoint_interval: int = 50
+    greedy_episodes: int = 0
 
-    def __post_init__(self):
-        from torchrl_hdt.train.selection import IMITATE, TRAIN_ON
-
-        if self.lfo_train_on not in TRAIN_ON:
-            raise ValueError(f"lfo_train_on must be one of {TRAIN_ON}, got {self.lfo_train_on!r}")
-        if not any(self.imitate_exploration is o or (isinstance(o, str) and self.imitate_exploration == o)
-                   for o in IMITATE):
-            raise ValueError(f"imitate_exploration must be one of {IMITATE}, got {self.imitate_exploration!r}")
-        if self.autocast not in (True, False, "auto"):
-            raise ValueError(f"autocast must be True, False or 'auto', got {self.autocast!r}")
-        n, g = self.lfo_episodes_per_iteration, self.lfo_greedy_episodes
-        if not 0 <= g < n or (self.lfo_train_on == "improving" and g == 0):
-            raise ValueError(f"lfo_greedy_episodes={g} must be in [0, {n}) (lfo_episodes_per_iteration), "
-                             "and >= 1 for lfo_train_on='improving'")
-        if not isinstance(self.device, str) or not (
-                self.device in ("auto", "cpu") or self.device == "cuda" or self.device.startswith("cuda:")):
-            raise ValueError(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
-        if not 0 < self.lfo_top_fraction <= 1:
-            raise ValueError(f"lfo_top_fraction must be in (0, 1], got {self.lfo_top_fraction}")
+    def _rules(self):
+        self._at_least(1, "episodes_per_iteration", "batch_size")
+        self._at_least(0, "iterations", "updates_per_iteration")
+        n, g = self.episodes_per_iteration, self.greedy_episodes
+        if not 0 <= g < n or (self.train_on == "improving" and g == 0):
+            raise ValueError(f"lfo.greedy_episodes={g} must be in [0, {n}) (lfo.episodes_per_iteration), "
+                             "and >= 1 for lfo.train_on='improving'")
+        if not 0 < self.top_fraction <= 1:
+            raise ValueError(f"lfo.top_fraction must be in (0, 1], got {self.top_fraction}")
         if not 0 <= self.eps <= 1:
-            raise ValueError(f"eps must be a rate in [0, 1], got {self.eps}")
-        if self.offline_tasks < 0:
-            raise ValueError(f"offline_tasks must be >= 0 (0: every training task), got {self.offline_tasks}")
-        if self.validation_tasks < -1:
-            raise ValueError(f"validation_tasks must be >= 0 (or -1: a fifth), got {self.validation_tasks}")
-        positive = ("episodes_per_task", "demos_per_task", "context", "batch_per_task", "updates_per_iteration",
-                    "il_batch_size", "lfo_episodes_per_iteration", "lfo_batch_size", "eval_episodes",
-                    "checkpoint_interval")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("pretrain_iterations", "hypernet_iterations", "il_iterations", "lfo_iterations",
-                     "lfo_updates_per_iteration", "warmup_steps"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+            raise ValueError(f"lfo.eps must be a rate in [0, 1], got {self.eps}")
+
+
+@dataclass(frozen=True)
+class EvalConfig(_Group):
+    """The greedy evaluations of every setting (before and after adaptation, the Train column)."""
+
+    _name = "eval"
+    episodes: int = 10  #: greedy episodes per evaluation, each with its own seed
+
+    def _rules(self):
+        self._at_least(1, "episodes")
+
+
+@dataclass(frozen=True)
+class LogConfig(_Group):
+    """Where metrics go and what is recorded."""
+
+    _name = "log"
+    logger: Literal[LOGGERS] = "csv"  #: the TorchRL logger of the run's metrics
+    videos: int = 0  #: test episodes recorded before and after adaptation (0: none)
+
+    def _rules(self):
+        self._at_least(0, "videos")
+
+
+_GROUPS = {"data": DataConfig, "offline": OfflineConfig, "il": ILConfig, "lfo": LfOConfig, "eval": EvalConfig,
+           "log": LogConfig}
+
+
+@dataclass(frozen=True)
+class PipelineConfig(_Group):
+    """Every knob of the four algorithms (defaults: the paper's), grouped by the stage that reads it."""
+
+    model: Union[str, HDTSpec] = "hdt"  #: a model preset name (``torchrl_hdt.presets``) or a spec
+    context: int = 20  #: K
+    #: bf16 autocast: True, False or "auto" (on where bf16 is fast: AMX, AVX512-BF16, bf16 GPUs)
+    autocast: Autocast = "auto"
+    #: where the models run: "auto" (CUDA when torch sees a GPU), "cpu", "cuda" or "cuda:N"; the
+    #: data and the envs stay on the CPU (see ``torchrl_hdt.device``)
+    device: str = "auto"
+    weight_decay: float = 1e-4  #: of every stage's optimizer
+    grad_clip: float = 0.25  #: of every stage's updates
+    checkpoint_interval: int = 50  #: iterations between checkpoints of every stage
+    data: DataConfig = field(default_factory=DataConfig)
+    offline: OfflineConfig = field(default_factory=OfflineConfig)
+    il: ILConfig = field(default_factory=ILConfig)
+    lfo: LfOConfig = field(default_factory=LfOConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    def _rules(self):
+        self._at_least(1, "context", "checkpoint_interval")
+        if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
+            raise ValueError(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
+
+    @property
+    def model_name(self) -> str:
+        """The model's label in directory names and tables."""
+        return self.model if isinstance(self.model, str) else self.model.name or "custom"
+
+    @classmethod
+    def from_dict(cls, values: Mapping) -> "PipelineConfig":
+        """From plain (nested) values, e.g. a composed Hydra config; a ``model`` mapping is an
+        :class:`~torchrl_hdt.modules.HDTSpec`'s fields."""
+        _refuse_unknown(cls, values)
+        values = dict(values)
+        for name, group in _GROUPS.items():
+            if name in values and isinstance(values[name], Mapping):
+                values[name] = group.from_dict(values[name])
+        if isinstance(values.get("model"), Mapping):
+            values["model"] = HDTSpec.from_dict(values["model"])
+        return cls(**values)
 
     def replace(self, **changes) -> "PipelineConfig":
+        """A copy with ``changes``; a group's value may be a mapping of its changed fields
+        (``cfg.replace(lfo={"lr": 1e-3})``)."""
+        for name, value in changes.items():
+            if name in _GROUPS and isinstance(value, Mapping):
+                changes[name] = _GROUPS[name].from_dict({**asdict(getattr(self, name)), **value})
         return replace(self, **changes)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
-    def override(self, assignments: list[str] | tuple[str, ...]) -> "PipelineConfig":
-        """A copy with ``"key=value"`` assignments applied (the examples' ``--set``); values are
-        read as JSON (``1e-3``, ``50``, ``true``) and fall back to plain strings (``hdt-small``).
 
-        Examples:
-            >>> cfg = PIPELINE_PRESETS["small"].override(["lfo_lr=1e-3", "lfo_updates_per_iteration=40"])
-            >>> cfg.lfo_lr, cfg.lfo_updates_per_iteration
-            (0.001, 40)
-        """
-        types = {f.name: f.type for f in fields(self)}
-        changes = {}
-        for item in assignments:
-            key, sep, text = item.partition("=")
-            key = key.strip().replace("-", "_")
-            if not sep:
-                raise ValueError(f"expected key=value, got {item!r}")
-            if key not in types:
-                raise ValueError(f"unknown setting {key!r}; available: {', '.join(types)}")
-            try:
-                value = text if types[key] == "str" else json.loads(text)
-            except json.JSONDecodeError:
-                value = text
-            current = getattr(self, key)
-            if isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-            if "str" not in types[key] and type(value) is not type(current) and not (
-                    "bool" in types[key] and isinstance(value, bool)):
-                raise ValueError(f"{key} takes a {types[key]}, got {text!r}")
-            changes[key] = value
-        return self.replace(**changes)
-
-
-PIPELINE_PRESETS: dict[str, PipelineConfig] = {
+TRAINING_PRESETS: dict[str, PipelineConfig] = {
     "paper": PipelineConfig(),
     # about 16 minutes end to end on a 2-core CPU for PointMaze (see README for the measured time)
     "small": PipelineConfig(
-        model="hdt-small", episodes_per_task=10, demos_per_task=1, batch_per_task=4,
-        lr=1e-3, warmup_steps=50, pretrain_iterations=40, hypernet_iterations=15,
-        updates_per_iteration=10, il_iterations=50, lfo_iterations=5, lfo_episodes_per_iteration=10,
-        lfo_updates_per_iteration=20, lfo_batch_size=64, lfo_lr=1e-3, eval_episodes=10,
-        checkpoint_interval=10, imitate_exploration="selected", lfo_train_on="top",
-        lfo_greedy_episodes=2),  # the reward-only rule, chosen on the validation split (README)
+        model="hdt-small", checkpoint_interval=10,
+        data=DataConfig(episodes_per_task=10, demos_per_task=1),
+        offline=OfflineConfig(pretrain_iterations=40, hypernet_iterations=15, updates_per_iteration=10,
+                              batch_per_task=4, lr=1e-3, warmup_steps=50),
+        il=ILConfig(iterations=50, lr=1e-3),
+        # the reward-only rule, chosen on the validation split (README)
+        lfo=LfOConfig(iterations=5, episodes_per_iteration=10, updates_per_iteration=20, batch_size=64, lr=1e-3,
+                      imitate_exploration="selected", train_on="top", greedy_episodes=2),
+        eval=EvalConfig(episodes=10)),
     # seconds, for tests
     "tiny": PipelineConfig(
-        model="hdt-small", episodes_per_task=2, demos_per_task=1, batch_per_task=2, lr=1e-3,
-        warmup_steps=1, pretrain_iterations=2, hypernet_iterations=2, updates_per_iteration=2,
-        il_iterations=2, il_batch_size=4, lfo_iterations=2, lfo_episodes_per_iteration=2,
-        lfo_updates_per_iteration=2, lfo_batch_size=4, eval_episodes=2, checkpoint_interval=1,
-        autocast=False),
+        model="hdt-small", checkpoint_interval=1, autocast=False,
+        data=DataConfig(episodes_per_task=2, demos_per_task=1),
+        offline=OfflineConfig(pretrain_iterations=2, hypernet_iterations=2, updates_per_iteration=2,
+                              batch_per_task=2, lr=1e-3, warmup_steps=1),
+        il=ILConfig(iterations=2, batch_size=4),
+        lfo=LfOConfig(iterations=2, episodes_per_iteration=2, updates_per_iteration=2, batch_size=4),
+        eval=EvalConfig(episodes=2)),
 }
 
 
-def get_pipeline_preset(name: str) -> PipelineConfig:
-    if name not in PIPELINE_PRESETS:
-        raise ValueError(f"unknown pipeline preset {name!r}; available: {', '.join(PIPELINE_PRESETS)}")
-    return PIPELINE_PRESETS[name]
+def get_training_preset(name: str) -> PipelineConfig:
+    """A training preset by name: ``paper``, ``small`` (2-core CPU) or ``tiny`` (seconds, tests)."""
+    if name not in TRAINING_PRESETS:
+        raise ValueError(f"unknown training preset {name!r}; available: {', '.join(TRAINING_PRESETS)}")
+    return TRAINING_PRESETS[name]

@@ -21,5 +21,5 @@ def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: Expert
     Resumable: the stage's checkpoint is ``<directory>/hypernet.pt``.
     """
     actor = make_hdt_actor(backbone, hypernet)
-    return fit_offline("hypernet", actor, [hypernet], dataset, cfg, cfg.hypernet_iterations,
+    return fit_offline("hypernet", actor, [hypernet], dataset, cfg, cfg.offline.hypernet_iterations,
                        directory, seed, logger, progress, tasks)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 __all__ = ["Method", "METHODS", "ABLATIONS", "BASELINES", "KINDS", "SCALES", "get_method"]
 
-#: reproduction scales: the pipeline preset of the same name, and the model size column below
+#: reproduction scales: the training preset of the same name, and the model size column below
 SCALES = ("tiny", "small", "paper")
 #: how a method is trained and adapted: "dt" (a DT-based model: torchrl_hdt.train.pipeline.run_offline
 #: and torchrl_hdt.train.adapt) or "baseline" (an offline-RL agent: torchrl_hdt.baselines)
@@ -39,11 +39,11 @@ class Method:
         name: registry name (``--methods``).
         label: the row label of the tables.
         models: model preset per scale size (``"small"`` serves ``tiny`` too): a
-            :data:`~torchrl_hdt.presets.PRESETS` name, or for baselines a
+            :data:`~torchrl_hdt.presets.MODEL_PRESETS` name, or for baselines a
             :data:`~torchrl_hdt.baselines.specs.BASELINE_PRESETS` one.
         init: adapter initialisation, ``"hypernet"`` or ``"random"``.
-        settings: pipeline settings this row changes (``PipelineConfig`` fields), e.g. the
-            ablation that pre-trains on 10 training tasks.
+        settings: pipeline settings this row changes (``PipelineConfig.replace`` arguments), e.g.
+            the ablation that pre-trains on 10 training tasks (``{"data": {"offline_tasks": 10}}``).
         kind: one of :data:`KINDS`.
     """
 
@@ -76,7 +76,7 @@ METHODS: dict[str, Method] = {m.name: m for m in (
 #: 128/6/4 at both scales.
 ABLATIONS: dict[str, Method] = {m.name: m for m in (
     Method("hdt-train-10", "HDT, 10 training tasks", {"small": "hdt-small", "paper": "hdt"},
-           settings={"offline_tasks": 10}),
+           settings={"data": {"offline_tasks": 10}}),
     Method("hdt-medium", "HDT, DT medium", {"small": "hdt-medium", "paper": "hdt-medium"}),
     *(Method(f"hdt-hidden-{h}", f"HDT, adapter hidden {h}",
              {"small": f"hdt-small-hidden-{h}", "paper": f"hdt-hidden-{h}"}) for h in (8, 4, 2)),

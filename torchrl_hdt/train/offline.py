@@ -1,5 +1,5 @@
 """The offline loop shared by DT pre-training (Algorithm 3) and hypernetwork training (Algorithm 1):
-``updates_per_iteration`` updates per iteration on :class:`~torchrl_hdt.data.MultiTaskSampler`
+``cfg.offline.updates_per_iteration`` updates per iteration on :class:`~torchrl_hdt.data.MultiTaskSampler`
 batches, run by the resumable :class:`~torchrl_hdt.train.stage.Stage`; data-parallel under
 ``torchrun`` (:mod:`torchrl_hdt.train.distributed`)."""
 from __future__ import annotations
@@ -47,16 +47,16 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     params = [p for m in trained for p in m.parameters()]
     rank, world_size = world()
     broadcast_module(actor)  # a fresh model starts alike on every rank
-    sampler = MultiTaskSampler(dataset, tasks, batch_per_task=cfg.batch_per_task, context=cfg.context,
+    sampler = MultiTaskSampler(dataset, tasks, batch_per_task=cfg.offline.batch_per_task, context=cfg.context,
                                seed=seed, shard=(rank, world_size))
-    learner = Learner(ActionMSELoss(actor), params, lr=cfg.lr, weight_decay=cfg.weight_decay,
-                      warmup_steps=cfg.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
+    learner = Learner(ActionMSELoss(actor), params, lr=cfg.offline.lr, weight_decay=cfg.weight_decay,
+                      warmup_steps=cfg.offline.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     state = {f"module{i}": m for i, m in enumerate(trained)}
     state.update(learner=learner, sampler=GeneratorState(sampler.generator))
 
     def step(_: int) -> dict:
         actor.train()
-        losses = [learner.update(sampler.sample()) for _ in range(cfg.updates_per_iteration)]
+        losses = [learner.update(sampler.sample()) for _ in range(cfg.offline.updates_per_iteration)]
         return {"loss": sum(losses) / len(losses), "lr": learner.scheduler.get_last_lr()[0]}
 
     torch.manual_seed(seed)

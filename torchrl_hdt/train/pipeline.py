@@ -1,17 +1,15 @@
 """The offline half shared by the examples: expert data, model, DT pre-training, hypernetwork.
 
-Also :func:`parse_args`, which turns a dataclass of arguments (one ``help`` per field, CleanRL
-style) into a command line.
+Also :func:`example_config`, the examples' Hydra configuration, and :func:`run_main`.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from types import SimpleNamespace
+from typing import Callable, Sequence
 
 from torch import nn
 
@@ -20,60 +18,17 @@ from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, read_json, wr
 from torchrl_hdt.device import resolve_device
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.modules.specs import HDTSpec
-from torchrl_hdt.presets import build_model, get_preset
-from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
+from torchrl_hdt.presets import get_model
+from torchrl_hdt.train.compose import compose_config, split_config
+from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import barrier, init_distributed, is_main, local_device
 from torchrl_hdt.train.hypernet import train_hypernetwork
 from torchrl_hdt.train.offline import set_normalization
 from torchrl_hdt.train.pretrain import pretrain_dt
 from torchrl_hdt.train.protocol import settings_key, task_splits
 
-__all__ = ["arg", "parse_args", "PipelineArgs", "pipeline_config", "suite_kwargs", "Offline",
-           "offline_keys", "run_offline", "adaptation_tasks", "run_main"]
-
-
-def arg(default: Any, help: str):
-    """A dataclass field with a help line (lists get their own copy)."""
-    if isinstance(default, list):
-        return field(default_factory=lambda: list(default), metadata={"help": help})
-    return field(default=default, metadata={"help": help})
-
-
-def parse_args(cls, argv=None):
-    """``--flag-name`` for every field of the dataclass ``cls``; returns an instance."""
-    parser = argparse.ArgumentParser(description=(cls.__doc__ or "").strip().split("\n")[0])
-    for f in dataclasses.fields(cls):
-        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-        kwargs = {"default": default, "help": f"{f.metadata.get('help', '')} (default: {default})"}
-        if isinstance(default, list):
-            kwargs.update(type=type(default[0]) if default else str, nargs="+")
-        elif isinstance(default, bool):
-            kwargs.update(action=argparse.BooleanOptionalAction)
-        else:
-            kwargs.update(type=type(default))
-        parser.add_argument("--" + f.name.replace("_", "-"), **kwargs)
-    return cls(**vars(parser.parse_args(argv)))
-
-
-@dataclass
-class PipelineArgs:
-    """The arguments every example shares (each example adds its own)."""
-
-    suite: str = arg("pointmaze", "task suite: pointmaze or metaworld-ml45")
-    preset: str = arg("small", "hyperparameters: small (2-core CPU), paper, tiny (smoke test)")
-    model: str = arg("", "model preset overriding the preset's (hdt, hdt-small, hdt-ia3, pdt, dt, ...)")
-    init: str = arg("hypernet", "adapter initialisation: hypernet (HDT) or random (HDT-Rand)")
-    seeds: list = arg([0], "adaptation seeds (data efficiency: mean of the two smallest over seeds)")
-    tasks: str = arg("", "comma-separated test task names (default: all test tasks)")
-    run_dir: str = arg("runs/meta_lfo", "data, checkpoints, CSV logs, results and the plot")
-    data_dir: str = arg("", "expert dataset directory (default: <run-dir>/data)")
-    episode_steps: int = arg(0, "episode length (0: the suite's: 300 PointMaze, 200 Meta-World)")
-    suite_kwargs: str = arg("", 'JSON suite options, e.g. \'{"goal_observable": false}\' for PointMaze')
-    workers: int = arg(2, "expert data collection processes")
-    threads: int = arg(2, "torch intra-op threads")
-    seed: int = arg(0, "seed of data collection and offline training")
-    set: list = arg([], "settings of the preset to change, KEY=VALUE ... (e.g. lfo_lr=1e-3; "
-                        "the fields of torchrl_hdt.train.PipelineConfig)")
+__all__ = ["example_config", "suite_kwargs", "Offline", "offline_keys", "run_offline", "adaptation_tasks",
+           "run_main"]
 
 
 def run_main(main: Callable[[], None]) -> None:
@@ -90,24 +45,39 @@ def run_main(main: Callable[[], None]) -> None:
         sys.exit(f"interrupted: {where}finished stages and (task, seed) results are kept; the same command resumes")
 
 
-def pipeline_config(args) -> PipelineConfig:
-    """The examples' configuration: the ``--preset``, its ``--model`` replaced, then ``--set``;
-    the examples' other options are checked here too, before any work starts."""
+def print_help(doc: str, config_dir: str | Path, config_name: str, argv: Sequence[str]) -> bool:
+    """With ``-h`` / ``--help`` in ``argv``: prints ``doc`` and the composed config (every key, the
+    other overrides applied) and returns True."""
+    if not {"-h", "--help"} & set(argv):
+        return False
+    from omegaconf import OmegaConf
+
+    cfg, choices = compose_config(config_name, [a for a in argv if a not in ("-h", "--help")], config_dir)
+    print(f"{doc.strip()}\n\nGroups: {', '.join(f'{k}={v}' for k, v in choices.items())}\n"
+          f"Every key (override any as key=value):\n\n{OmegaConf.to_yaml(cfg)}")
+    return True
+
+
+def example_config(config_dir: str | Path, config_name: str, overrides: Sequence[str] = ()
+                   ) -> tuple[PipelineConfig, SimpleNamespace, dict]:
+    """An example's configuration from its YAML config and Hydra ``overrides`` (see
+    :mod:`torchrl_hdt.train.compose`): ``(PipelineConfig, the example's own options, the chosen
+    group options)``, every option checked before any work starts."""
+    composed, choices = compose_config(config_name, overrides, config_dir)
+    cfg, options = split_config(composed, choices)
+    args = SimpleNamespace(**options)
     if args.init not in ("hypernet", "random"):
-        raise ValueError(f"--init must be hypernet (HDT) or random (HDT-Rand), got {args.init!r}")
-    if any(s < 0 for s in args.seeds) or len(set(args.seeds)) != len(args.seeds):
-        raise ValueError(f"--seeds must be distinct and >= 0, got {args.seeds}")
+        raise ValueError(f"init must be hypernet (HDT) or random (HDT-Rand), got {args.init!r}")
+    if any(not isinstance(s, int) or s < 0 for s in args.seeds) or len(set(args.seeds)) != len(args.seeds):
+        raise ValueError(f"seeds must be distinct integers >= 0, got {args.seeds}")
     for name in ("threads", "workers"):
         if getattr(args, name) < 1:
-            raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
+            raise ValueError(f"{name} must be >= 1, got {getattr(args, name)}")
     if args.seed < 0 or args.episode_steps < 0:
-        raise ValueError(f"--seed and --episode-steps must be >= 0, got {args.seed} and {args.episode_steps}")
-    cfg = get_pipeline_preset(args.preset)
-    if args.model:
-        cfg = cfg.replace(model=args.model)
-    cfg = cfg.override(args.set)
-    get_preset(cfg.model)  # an unknown model is refused here, not after the data are collected
-    return cfg
+        raise ValueError(f"seed and episode_steps must be >= 0, got {args.seed} and {args.episode_steps}")
+    if isinstance(cfg.model, str):
+        get_model(cfg.model)  # an unknown model is refused here, not after the data are collected
+    return cfg, args, choices
 
 
 def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] = "") -> list[str]:
@@ -115,11 +85,11 @@ def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] =
     checked before any work starts: unknown names, repeats and tasks the offline stages train on
     (adapting to those is not adaptation) are refused; validation tasks are allowed."""
     names = [n for n in (names.split(",") if isinstance(names, str) else names) if n]
-    splits = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)
+    splits = task_splits(suite, cfg.data.validation_tasks, n_train=cfg.data.offline_tasks)
     if not names:
         return [t.name for t in splits["test"]]
     if len(set(names)) != len(names):
-        raise ValueError(f"--tasks repeats a task: {names}")
+        raise ValueError(f"tasks repeats a task: {names}")
     trained = {t.name for t in splits["train"]}
     for name in names:
         suite.task(name)  # unknown names raise
@@ -130,15 +100,14 @@ def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] =
 
 
 def suite_kwargs(args) -> dict:
-    """Suite constructor options from the examples' ``--suite-kwargs`` (JSON) and ``--episode-steps``."""
-    try:
-        kwargs = json.loads(args.suite_kwargs) if args.suite_kwargs else {}
-    except json.JSONDecodeError as e:
-        raise ValueError(f"--suite-kwargs is not valid JSON ({e}): {args.suite_kwargs!r}") from None
+    """Suite constructor options from the examples' ``suite_kwargs`` (a mapping) and
+    ``episode_steps``."""
+    kwargs = dict(args.suite_kwargs or {})
+    if not isinstance(args.suite_kwargs or {}, dict):
+        raise ValueError(f"suite_kwargs must be a mapping, e.g. suite_kwargs={{goal_observable:false}}, "
+                         f"got {args.suite_kwargs!r}")
     if args.episode_steps < 0:
-        raise ValueError(f"--episode-steps must be >= 0, got {args.episode_steps}")
-    if not isinstance(kwargs, dict):
-        raise ValueError(f"--suite-kwargs must be a JSON object, got {args.suite_kwargs!r}")
+        raise ValueError(f"episode_steps must be >= 0, got {args.episode_steps}")
     if args.episode_steps:
         kwargs["max_episode_steps"] = args.episode_steps
     return kwargs
@@ -159,9 +128,10 @@ class Offline:
     key: str = ""
 
 
-#: the settings each offline stage reads (a change trains that stage anew in its own directory)
-PRETRAIN_SETTINGS = ("context", "batch_per_task", "lr", "weight_decay", "warmup_steps", "grad_clip",
-                     "updates_per_iteration", "autocast")
+#: the settings the offline stages read (a change trains them anew in their own directory): the
+#: ``offline`` group's, less the iteration counts, and the shared ones
+PRETRAIN_SETTINGS = ("context", "offline.batch_per_task", "offline.lr", "weight_decay", "offline.warmup_steps",
+                     "grad_clip", "offline.updates_per_iteration", "autocast")
 
 
 def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_tasks, seed: int) -> tuple[str, str]:
@@ -169,10 +139,23 @@ def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_t
     backbone / adapter / hypernetwork specs, the dataset's settings, the training tasks and the
     seed), so changing any of them never reuses a model made otherwise. Iteration counts are left
     out: a longer run extends a stage and a shorter one is refused by the stage itself."""
-    settings = {k: getattr(cfg, k) for k in PRETRAIN_SETTINGS}
+    settings = {}  # keyed by the settings' last names, as before the groups: the same keys
+    for name in PRETRAIN_SETTINGS:
+        group, _, key = name.rpartition(".")
+        settings[key] = getattr(getattr(cfg, group) if group else cfg, key)
     pretrain = settings_key(settings, spec.backbone, spec.finetune == "prompt", dataset_meta,
                             [t.name for t in train_tasks], seed)
-    return pretrain, settings_key(pretrain, spec.adapter, spec.hypernet)
+    return pretrain, settings_key(pretrain, _hashed(spec.adapter), _hashed(spec.hypernet))
+
+
+def _hashed(spec):
+    """An adapter or hypernetwork spec as its key hashes it: without the Hydra keys (``_target_``,
+    ``_recursive_``) where they are the defaults, so checkpoints keyed before these specs had them
+    keep their keys; a changed ``_target_`` changes the key."""
+    if spec is None:
+        return None
+    hydra = {f.name for f in dataclasses.fields(spec) if f.name.startswith("_") and getattr(spec, f.name) == f.default}
+    return {"_class": type(spec).__name__, **{k: v for k, v in dataclasses.asdict(spec).items() if k not in hydra}}
 
 
 def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
@@ -181,7 +164,7 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     """Collects (or resumes) the expert data and verifies it (sizes and hashes: a damaged task is an
     error naming it and the command that recollects it), builds ``cfg.model``, pre-trains the DT
     and trains the hypernetwork on the training tasks less the validation split
-    (``cfg.validation_tasks``, see :func:`~torchrl_hdt.train.protocol.task_splits`); every step
+    (``cfg.data.validation_tasks``, see :func:`~torchrl_hdt.train.protocol.task_splits`); every step
     resumes from its checkpoint and is a no-op once done.
 
     Checkpoints go to ``<run_dir>/checkpoints/pretrain-<key>/`` and ``hypernet-<key>/``, keyed by
@@ -195,16 +178,16 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     device = local_device(resolve_device(cfg.device))  # an absent GPU is refused before any work
     init_distributed(device)  # under torchrun: data-parallel offline stages (distributed.py)
     if is_main():
-        collect(suite_name, data_dir, episodes=cfg.episodes_per_task, demos=cfg.demos_per_task,
-                noise=cfg.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
+        collect(suite_name, data_dir, episodes=cfg.data.episodes_per_task, demos=cfg.data.demos_per_task,
+                noise=cfg.data.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
                 suite_kwargs=suite_kwargs)
     barrier()
     dataset = ExpertDataset(data_dir)
     dataset.verify(hashes=is_main())  # every byte trained on or adapted from is the one collected
-    splits = task_splits(suite, cfg.validation_tasks, n_train=cfg.offline_tasks)
+    splits = task_splits(suite, cfg.data.validation_tasks, n_train=cfg.data.offline_tasks)
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
-    spec = get_preset(cfg.model)
-    backbone, hypernet = build_model(spec, suite.obs_dim, suite.act_dim)
+    spec = get_model(cfg.model)
+    backbone, hypernet = spec.build(suite.obs_dim, suite.act_dim)
     backbone.to(device)
     if hypernet is not None:
         hypernet.to(device)

@@ -23,5 +23,5 @@ def pretrain_dt(spec: HDTSpec, backbone: nn.Module, dataset: ExpertDataset, cfg:
     prompt. Resumable: the stage's checkpoint is ``<directory>/pretrain.pt``.
     """
     actor = make_pdt_actor(backbone) if spec.finetune == "prompt" else make_dt_actor(backbone)
-    return fit_offline("pretrain", actor, [backbone], dataset, cfg, cfg.pretrain_iterations,
+    return fit_offline("pretrain", actor, [backbone], dataset, cfg, cfg.offline.pretrain_iterations,
                        directory, seed, logger, progress, tasks)

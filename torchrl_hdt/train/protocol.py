@@ -62,10 +62,10 @@ def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0,
     Args:
         suite: the task suite.
         n_validation: how many training tasks to hold out (``None`` or negative, e.g.
-            ``PipelineConfig.validation_tasks``' -1: :func:`validation_size`).
+            ``PipelineConfig.data.validation_tasks``' -1: :func:`validation_size`).
         seed: the draw's seed (the split is a pure function of the suite's task table and it).
         n_train: keep only this many training tasks, spread evenly over the rest (0: all of them;
-            ``PipelineConfig.offline_tasks``, the paper's "HDT-small-train" ablation); the ones
+            ``PipelineConfig.data.offline_tasks``, the paper's "HDT-small-train" ablation); the ones
             left out are in no split.
 
     Examples:

@@ -82,7 +82,8 @@ def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, s
                    init: str = "hypernet") -> Path:
     """``<out_dir>/<setting>-<model>-<init>-<key>``: one directory per setting, method and
     everything that made its models (the offline key) and its adaptation settings."""
-    return Path(out_dir) / f"{setting}-{cfg.model}-{init}-{settings_key(offline.key, cfg, setting, init)}"
+    adaptation = {k: v for k, v in cfg.to_dict().items() if k != "log"}  # what is logged changes no result
+    return Path(out_dir) / f"{setting}-{cfg.model_name}-{init}-{settings_key(offline.key, adaptation, setting, init)}"
 
 
 def _check(setting: str, init: str, seeds: Sequence[int]) -> None:
@@ -142,14 +143,14 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
     Args:
         offline: from :func:`~torchrl_hdt.train.pipeline.run_offline` (or, for the offline-RL
             baselines, :func:`~torchrl_hdt.baselines.offline.run_baseline_offline`).
-        cfg: the pipeline settings (``il_*``, ``lfo_*``, ``eps``, ``eval_episodes``).
+        cfg: the pipeline settings (its ``il``, ``lfo`` and ``eval`` groups).
         setting: ``"no-ft"``, ``"meta-il"`` or ``"meta-lfo"``.
         tasks: task names (any split; the caller decides which split it reports).
         seeds: adaptation seeds.
         out_dir: results go to ``<out_dir>/<task>/seed<seed>/`` (see :func:`adaptation_dir` for
             a directory named by the settings).
         init: ``"hypernet"`` (HDT) or ``"random"`` (HDT-Rand) adapters.
-        il_curve: meta-IL update counts below ``cfg.il_iterations`` at which to evaluate too.
+        il_curve: meta-IL update counts below ``cfg.il.iterations`` at which to evaluate too.
 
     Returns:
         one :class:`TaskResult` per (task, seed), task-major.
@@ -160,8 +161,8 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
     tasks = [suite.task(t) for t in tasks]
     if len({t.name for t in tasks}) != len(tasks):
         raise ValueError(f"tasks repeat: {[t.name for t in tasks]}")
-    if setting == "meta-il" and any(not 0 < k < cfg.il_iterations for k in il_curve):
-        raise ValueError(f"il_curve points must be in (0, {cfg.il_iterations}), got {list(il_curve)}")
+    if setting == "meta-il" and any(not 0 < k < cfg.il.iterations for k in il_curve):
+        raise ValueError(f"il_curve points must be in (0, {cfg.il.iterations}), got {list(il_curve)}")
     rank, world_size = world()  # under torchrun the ranks share the (task, seed) pairs
     if rank > 0:  # rank 0 logs and shows progress for the group
         logger, progress = None, False
@@ -182,7 +183,7 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
             tic = time.perf_counter()
             torch.manual_seed(episode_seeds(seed, task.task_id, "eval-before", 0, 1)[0])  # HDT-Rand's init
             adaptation = prepare(lfo_demo)
-            n_eval, n_lfo = cfg.eval_episodes, cfg.lfo_episodes_per_iteration
+            n_eval, n_lfo = cfg.eval.episodes, cfg.lfo.episodes_per_iteration
             eval_env = make_rollout_env(suite, task, n_eval, target)
             lfo_env = None
             if setting == "meta-lfo":  # one batch of envs serves both where the sizes agree
@@ -202,12 +203,12 @@ def run_adaptation(offline: Offline | BaselineOffline, cfg: PipelineConfig, sett
                         for stale in (f"{name}.pt", f"{name}.prev.pt"):
                             (path.parent / stale).unlink(missing_ok=True)
                     for i, k in enumerate(il_curve):  # the stage extends: k updates, then more
-                        adaptation.meta_il(demo, cfg.replace(il_iterations=k), path.parent, seed, logger,
+                        adaptation.meta_il(demo, cfg.replace(il={"iterations": k}), path.parent, seed, logger,
                                            progress, name)
                         curve.append((k, greedy("eval-curve", i)["success_rate"]))
                     adaptation.meta_il(demo, cfg, path.parent, seed, logger, progress, name)
                     after = greedy("eval-after")
-                    curve = [(0, before["success_rate"]), *curve, (cfg.il_iterations, after["success_rate"])]
+                    curve = [(0, before["success_rate"]), *curve, (cfg.il.iterations, after["success_rate"])]
                 else:
                     lfo = adaptation.meta_lfo(suite, task, lfo_demo, cfg, path.parent, seed=seed, logger=logger,
                                               progress=progress, name=f"meta_lfo-{task.name}-seed{seed}", env=lfo_env)

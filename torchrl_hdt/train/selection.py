@@ -33,28 +33,29 @@ TRAIN_ON = ("all", "top", "successful", "improving")
 IMITATE = (True, False, "selected", "successful")
 #: settings that read the episode success criterion
 PRIVILEGED_RULES = ("successful", "improving")
-#: the named meta-LfO rules the reproduction reports side by side (``PipelineConfig`` fields):
+#: the named meta-LfO rules the reproduction reports side by side (fields of the ``lfo`` group,
+#: :class:`~torchrl_hdt.train.config.LfOConfig`):
 #: ``"reward"`` reads rewards only (the reproduction's default); ``"success"`` reads the success
 #: criterion (privileged on Meta-World); ``"paper"`` is Algorithm 2 as written
 LFO_RULES = {
-    "reward": dict(lfo_train_on="top", imitate_exploration="selected", lfo_greedy_episodes=2),
-    "success": dict(lfo_train_on="improving", imitate_exploration="successful", lfo_greedy_episodes=2),
-    "paper": dict(lfo_train_on="all", imitate_exploration=True, lfo_greedy_episodes=0),
+    "reward": dict(train_on="top", imitate_exploration="selected", greedy_episodes=2),
+    "success": dict(train_on="improving", imitate_exploration="successful", greedy_episodes=2),
+    "paper": dict(train_on="all", imitate_exploration=True, greedy_episodes=0),
 }
 
 
 def rule_settings(rule: str, episodes_per_iteration: int) -> dict:
-    """The ``PipelineConfig`` changes of a named rule, its greedy episodes capped below the
-    iteration's episodes (at least one ε-greedy episode stays).
+    """The ``lfo`` group changes of a named rule (``cfg.replace(lfo=rule_settings(...))``), its
+    greedy episodes capped below the iteration's episodes (at least one ε-greedy episode stays).
 
     Examples:
-        >>> rule_settings("reward", 10)["lfo_greedy_episodes"], rule_settings("reward", 2)["lfo_greedy_episodes"]
+        >>> rule_settings("reward", 10)["greedy_episodes"], rule_settings("reward", 2)["greedy_episodes"]
         (2, 1)
     """
     if rule not in LFO_RULES:
         raise ValueError(f"unknown meta-LfO rule {rule!r}; available: {', '.join(LFO_RULES)}")
     settings = dict(LFO_RULES[rule])
-    settings["lfo_greedy_episodes"] = min(settings["lfo_greedy_episodes"], episodes_per_iteration - 1)
+    settings["greedy_episodes"] = min(settings["greedy_episodes"], episodes_per_iteration - 1)
     return settings
 
 
