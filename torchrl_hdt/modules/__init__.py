@@ -20,6 +20,7 @@ from torchrl_hdt.modules.decision_transformer import (
     DecisionTransformerBlock,
     predict_last_step,
 )
+from torchrl_hdt.modules.gpt2_backbone import GPT2Backbone
 from torchrl_hdt.modules.hypernetwork import HyperNetwork
 from torchrl_hdt.modules.normalization import StateNormalizer
 from torchrl_hdt.modules.prompt import PromptEmbedding, PromptTuner
@@ -29,6 +30,9 @@ from torchrl_hdt.modules.specs import (
     HDTSpec,
     HyperNetworkSpec,
     available_backbones,
+    build_adapters,
     build_backbone,
+    build_hdt,
+    build_hypernetwork,
     register_backbone,
 )
