@@ -1,6 +1,6 @@
 """Benchmark 4: adapter-only fine-tuning against full fine-tuning, at the paper size.
 
-The model is preset ``"hdt"``'s DT (512 / 4 / 8, Meta-World sizes, dropout 0.1); windows of
+The model is model preset ``"hdt"``'s DT (512 / 4 / 8, Meta-World sizes, dropout 0.1); windows of
 ``K = 20`` steps, batch 64, one training step = forward + action-MSE loss + backward + AdamW step,
 bf16 autocast where bf16 is fast (``autocast="auto"``) and fused AdamW for both (eager; what the
 adaptation stages run).

@@ -12,7 +12,7 @@ hundred updates of real ML45 pre-training; meant to take under 8 minutes (not ye
    ``ours / peer`` windows/s (target >= 3), and MFU = the step's counted matmul FLOPs per second /
    the bf16 matmul rate (target >= 0.40).
 3. Real pre-training: ML45 expert data (``--episodes`` per training task, collected with
-   ``--workers`` processes), the ``paper`` preset's model and settings, ``--updates`` updates
+   ``--workers`` processes), the ``paper`` training preset's model and settings, ``--updates`` updates
    through :func:`torchrl_hdt.train.pretrain.pretrain_dt` on the GPU; the measured updates/s gives
    the paper's 40,000 updates' time.
 """

@@ -5,7 +5,7 @@ iteration's batch: 20 envs of the task stepped as one batch
 (:func:`torchrl_hdt.collectors.make_rollout_env`: the suite's vectorised env with TorchRL's
 ``TargetReturn`` and ``StepCounter``), the policy ``RolloutContext(make_dt_actor(dt), ...)`` with
 ε-greedy (0.2) exploration and ``autocast="auto"`` (bf16 where it is fast), where ``dt`` is
-preset ``"hdt"``'s DT (512 / 4 / 8)
+model preset ``"hdt"``'s DT (512 / 4 / 8)
 with its bottleneck-16 adapters injected, and :func:`torchrl_hdt.collectors.make_collector`
 (one batch = one whole episode of every env, what ``meta_lfo`` runs). Three rates, env steps/s,
 timed round-robin:
