@@ -52,12 +52,14 @@ def test_collect_refuses_bad_options(tmp_path, kwargs, match):
     assert not (tmp_path / "d").exists()
 
 
-@pytest.mark.parametrize("text, match", [("{bad json", "not valid JSON"), ("[1, 2]", "JSON object")])
-def test_suite_kwargs_option(text, match):
-    with pytest.raises(ValueError, match=match):
-        suite_kwargs(SimpleNamespace(suite_kwargs=text, episode_steps=0))
-    with pytest.raises(ValueError, match="--episode-steps"):
-        suite_kwargs(SimpleNamespace(suite_kwargs="", episode_steps=-1))
+@pytest.mark.parametrize("value", ["{goal_observable: false}", [1, 2]])
+def test_suite_kwargs_option(value):
+    with pytest.raises(ValueError, match="suite_kwargs must be a mapping"):
+        suite_kwargs(SimpleNamespace(suite_kwargs=value, episode_steps=0))
+    with pytest.raises(ValueError, match="episode_steps must be >= 0"):
+        suite_kwargs(SimpleNamespace(suite_kwargs={}, episode_steps=-1))
+    assert suite_kwargs(SimpleNamespace(suite_kwargs={"goal_observable": False}, episode_steps=7)) == \
+        {"goal_observable": False, "max_episode_steps": 7}
 
 
 def _demo(**changes):

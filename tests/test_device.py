@@ -28,7 +28,7 @@ def test_unknown_devices_are_refused(bad):
 
 @pytest.mark.parametrize("bad", ["gpu", "", 0])
 def test_the_config_refuses_unknown_devices(bad):
-    with pytest.raises(ValueError, match="device must be"):
+    with pytest.raises(ValueError, match="device (must be|takes a str)"):
         PipelineConfig(device=bad)
     assert PipelineConfig(device="cuda:1").device == "cuda:1"  # named: checked where it runs
 

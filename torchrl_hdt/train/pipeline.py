@@ -102,10 +102,10 @@ def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] =
 def suite_kwargs(args) -> dict:
     """Suite constructor options from the examples' ``suite_kwargs`` (a mapping) and
     ``episode_steps``."""
-    kwargs = dict(args.suite_kwargs or {})
     if not isinstance(args.suite_kwargs or {}, dict):
         raise ValueError(f"suite_kwargs must be a mapping, e.g. suite_kwargs={{goal_observable:false}}, "
                          f"got {args.suite_kwargs!r}")
+    kwargs = dict(args.suite_kwargs or {})
     if args.episode_steps < 0:
         raise ValueError(f"episode_steps must be >= 0, got {args.episode_steps}")
     if args.episode_steps:
