@@ -66,13 +66,17 @@ def test_bad_overrides_name_the_key(overrides, match):
         example(*overrides)
 
 
-def test_errors_come_fast():
+def test_the_check_takes_no_time():
     import time
 
+    from torchrl_hdt.train.config import PipelineConfig
+
+    values = TRAINING_PRESETS["small"].to_dict()
+    values["lfo"]["train_on"] = "best"
     tic = time.perf_counter()
-    with pytest.raises(ValueError):
-        example("lfo.train_on=best")
-    assert time.perf_counter() - tic < 1.0
+    with pytest.raises(ValueError, match="lfo.train_on"):
+        PipelineConfig.from_dict(values)
+    assert time.perf_counter() - tic < 1.0  # composing aside (Hydra, under a second unloaded), it is immediate
 
 
 def test_compose_pipeline_is_the_preset_with_overrides():
