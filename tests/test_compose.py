@@ -76,7 +76,7 @@ def test_the_check_takes_no_time():
     tic = time.perf_counter()
     with pytest.raises(ValueError, match="lfo.train_on"):
         PipelineConfig.from_dict(values)
-    assert time.perf_counter() - tic < 1.0  # composing aside (Hydra, under a second unloaded), it is immediate
+    assert time.perf_counter() - tic < 1.0  # the check itself; composing (Hydra) took 2-3 s on a loaded 2-core machine
 
 
 def test_compose_pipeline_is_the_preset_with_overrides():
