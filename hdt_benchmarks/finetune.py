@@ -1,6 +1,6 @@
 """Benchmark 4: adapter-only fine-tuning against full fine-tuning, at the paper size.
 
-The model is preset ``"hdt"``'s DT (512 / 4 / 8, Meta-World sizes, dropout 0.1); windows of
+The model is model preset ``"hdt"``'s DT (512 / 4 / 8, Meta-World sizes, dropout 0.1); windows of
 ``K = 20`` steps, batch 64, one training step = forward + action-MSE loss + backward + AdamW step,
 bf16 autocast where bf16 is fast (``autocast="auto"``) and fused AdamW for both (eager; what the
 adaptation stages run).
@@ -35,11 +35,11 @@ SMOKE_SIZE = dict(embed_dim=64, n_layers=2, n_heads=2, batch=4)
 def build(kind: str, size: dict | None = None, bottleneck: int = 16):
     """``(model, trainable params)`` for ``kind`` in ``("adapter", "full")``."""
     from torchrl_hdt.modules import freeze_all_but_adapters, inject_adapters
-    from torchrl_hdt.presets import get_preset
+    from torchrl_hdt.presets import get_model
 
     torch.manual_seed(0)
     if size is None:
-        model = get_preset("hdt").backbone.build(ts.OBS_DIM, ts.ACT_DIM)
+        model = get_model("hdt").backbone.build(ts.OBS_DIM, ts.ACT_DIM)
     else:
         model = ts.make_ours(size["embed_dim"], size["n_layers"], size["n_heads"])
     model.train()

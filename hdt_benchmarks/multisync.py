@@ -40,10 +40,10 @@ SUITE_FIELDS = ("task", "episode_length", "single_steps_per_s", "multi_steps_per
 def _policy(suite, env, num_envs: int):
     from torchrl_hdt.collectors import EpsilonGreedy
     from torchrl_hdt.modules import RolloutContext, inject_adapters, make_dt_actor
-    from torchrl_hdt.presets import get_preset
+    from torchrl_hdt.presets import get_model
 
     torch.manual_seed(0)
-    spec = get_preset("hdt-small")
+    spec = get_model("hdt-small")
     dt = spec.backbone.build(suite.obs_dim, suite.act_dim)
     inject_adapters(dt, spec.adapter.kind, spec.adapter.bottleneck, init="random")
     dt.eval()

@@ -5,7 +5,7 @@ iteration's batch: 20 envs of the task stepped as one batch
 (:func:`torchrl_hdt.collectors.make_rollout_env`: the suite's vectorised env with TorchRL's
 ``TargetReturn`` and ``StepCounter``), the policy ``RolloutContext(make_dt_actor(dt), ...)`` with
 ε-greedy (0.2) exploration and ``autocast="auto"`` (bf16 where it is fast), where ``dt`` is
-preset ``"hdt"``'s DT (512 / 4 / 8)
+model preset ``"hdt"``'s DT (512 / 4 / 8)
 with its bottleneck-16 adapters injected, and :func:`torchrl_hdt.collectors.make_collector`
 (one batch = one whole episode of every env, what ``meta_lfo`` runs). Three rates, env steps/s,
 timed round-robin:
@@ -50,10 +50,10 @@ EPISODE_LENGTH = 60
 def _policy(suite, env, size: dict | None, autocast: bool | str = "auto"):
     from torchrl_hdt.collectors.online import EpsilonGreedy
     from torchrl_hdt.modules import RolloutContext, inject_adapters, make_dt_actor
-    from torchrl_hdt.presets import get_preset
+    from torchrl_hdt.presets import get_model
 
     torch.manual_seed(0)
-    spec = get_preset("hdt")
+    spec = get_model("hdt")
     if size is None:
         dt = spec.backbone.build(suite.obs_dim, suite.act_dim)
     else:

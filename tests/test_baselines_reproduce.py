@@ -7,8 +7,8 @@ import pytest
 from conftest import run_reproduce
 
 ARGS = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--tasks", "s3_2-g1_1", "--seeds", "0",
-        "--train-tasks", "1", "--methods", "bc", "cql", "iql", "simpl", "--set", "pretrain_iterations=1",
-        "hypernet_iterations=1", "--quiet"]
+        "--train-tasks", "1", "--methods", "bc", "cql", "iql", "simpl", "offline.pretrain_iterations=1",
+        "offline.hypernet_iterations=1", "--quiet"]
 
 
 @pytest.fixture(scope="module")

@@ -13,11 +13,11 @@ from torchrl_hdt.data.collect import collect
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.data.sampler import MultiTaskSampler
 from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.distributed import all_reduce_gradients, world
 from torchrl_hdt.train.offline import fit_offline
 
-CFG = get_pipeline_preset("tiny").replace(batch_per_task=4, updates_per_iteration=2, warmup_steps=1,
+CFG = get_training_preset("tiny").replace(offline=dict(batch_per_task=4, updates_per_iteration=2, warmup_steps=1),
                                           checkpoint_interval=1, autocast=False)
 TASKS = ["s3_3-g1_1", "s4_4-g2_2"]
 
@@ -25,7 +25,7 @@ FIT = """
 import os, sys, torch
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.distributed import init_distributed, is_main, world
 from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.offline import fit_offline
@@ -42,7 +42,7 @@ if crash_at and is_main():  # rank 0 dies at the start of that update, as if kil
             os._exit(3)
         return update(self, batch)
     Learner.update = crashing
-cfg = get_pipeline_preset("tiny").replace(batch_per_task=4, updates_per_iteration=2, warmup_steps=1,
+cfg = get_training_preset("tiny").replace(offline=dict(batch_per_task=4, updates_per_iteration=2, warmup_steps=1),
                                           checkpoint_interval=1, autocast=False)
 torch.manual_seed(1 + world()[0])  # ranks start apart: rank 0's weights must reach every rank
 dt = DecisionTransformer(6, 2, embed_dim=32, n_layers=2, dropout=0.0)
@@ -99,7 +99,7 @@ def test_resume_after_an_interruption_under_ddp_equals_the_uninterrupted_run(dat
     expected = single_process(data, tmp_path / "single", 3)
     out = tmp_path / "ddp"
     out.mkdir()
-    crashed = torchrun(tmp_path, data, out, "3", env={"CRASH_AT_UPDATE": str(2 * CFG.updates_per_iteration + 1)})
+    crashed = torchrun(tmp_path, data, out, "3", env={"CRASH_AT_UPDATE": str(2 * CFG.offline.updates_per_iteration + 1)})
     assert crashed.returncode != 0 and not (out / "final.pt").exists()
     assert torch.load(out / "pretrain.pt", weights_only=True)["iteration"] == 2
     proc = torchrun(tmp_path, data, out, "3")
@@ -132,14 +132,14 @@ def test_one_process_reduction_is_the_mean():
 
 PIPELINE = """
 import json, sys, torch
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.pipeline import run_offline
 from torchrl_hdt.train.runner import run_adaptation
 
 run_dir, data = sys.argv[1], sys.argv[2]
 torch.set_num_threads(1)
-cfg = get_pipeline_preset("tiny")
+cfg = get_training_preset("tiny")
 off = run_offline("pointmaze", cfg, run_dir, data, workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
 results = run_adaptation(off, cfg, "meta-il", ["s3_2-g1_1", "s3_4-g1_6"], [0, 1], run_dir + "/adapt", progress=False)
 if is_main():

@@ -11,13 +11,13 @@ from torchrl_hdt.baselines.simpl_adapt import SimplAdaptation
 from torchrl_hdt.baselines.simpl_networks import SkillModel, SkillPolicy, TaskEncoder, make_high_level_actor
 from torchrl_hdt.baselines.simpl_specs import SimplSpec, get_simpl_preset
 from torchrl_hdt.collectors.online import make_rollout_env
-from torchrl_hdt.train import get_pipeline_preset
+from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.methods import get_method
 from torchrl_hdt.train.runner import run_adaptation
 
 T, TASK, OBS, ACT = 20, "s3_2-g1_1", 4, 2
-CFG = get_pipeline_preset("tiny").replace(model="simpl", lfo_episodes_per_iteration=2, eval_episodes=2,
-                                          lfo_greedy_episodes=1, device="cpu")
+CFG = get_training_preset("tiny").replace(model="simpl", lfo=dict(episodes_per_iteration=2, greedy_episodes=1),
+                                          eval=dict(episodes=2), device="cpu")
 SPEC = SimplSpec(horizon=4, skill_dim=3, task_dim=2, hidden=(32,), batch_size=32, batch_per_task=4,
                  context_size=4, updates_per_iteration=3)
 
@@ -173,7 +173,7 @@ def test_meta_lfo_fine_tunes_the_high_level_actor_and_critics_only_and_resumes(s
     frozen = state(off)
     adaptation = SimplAdaptation(off)
     fine_tuned = [p.clone() for p in adaptation.learner.parameters()]
-    env = make_rollout_env(off.suite, TASK, CFG.lfo_episodes_per_iteration, 10.0)
+    env = make_rollout_env(off.suite, TASK, CFG.lfo.episodes_per_iteration, 10.0)
     out = adaptation.meta_lfo(off.suite, TASK, None, CFG, tmp_path, seed=3, progress=False, env=env)
     assert [h["episodes"] for h in out["history"]] == [2, 4]
     assert all(not torch.equal(a, b) for a, b in zip(fine_tuned, adaptation.learner.parameters()))
@@ -182,7 +182,7 @@ def test_meta_lfo_fine_tunes_the_high_level_actor_and_critics_only_and_resumes(s
     again = SimplAdaptation(off)
     resumed = again.meta_lfo(off.suite, TASK, None, CFG, tmp_path, seed=3, progress=False, env=env)
     env.close()
-    assert resumed["resumed_from"] == CFG.lfo_iterations and resumed["history"] == out["history"]
+    assert resumed["resumed_from"] == CFG.lfo.iterations and resumed["history"] == out["history"]
     assert all(torch.equal(a, b) for a, b in zip(again.learner.parameters(), adaptation.learner.parameters()))
     with pytest.raises(ValueError, match="batch of 2 envs"):
         SimplAdaptation(off).meta_lfo(off.suite, TASK, None, CFG, tmp_path, env=None)

@@ -12,7 +12,7 @@ loads the weights strictly (a missing or extra tensor is an error) and returns a
 
 What an adaptation fine-tunes is in ``Adaptation.actor`` (:func:`~torchrl_hdt.train.adapt.prepare_adaptation`)::
 
-    export_policy(adaptation.actor, get_preset("hdt-small"), obs_dim, act_dim, "policy.safetensors",
+    export_policy(adaptation.actor, get_model("hdt-small"), obs_dim, act_dim, "policy.safetensors",
                   target_return=demo_return)
     policy = load_policy("policy.safetensors", rollout=True)   # reads observation, return_to_go, step_count
     env.rollout(300, policy)
@@ -23,8 +23,8 @@ Prompt-tuned PDT policies are not exported (their prompt is built from a demonst
 Examples:
     >>> import tempfile, torch
     >>> from torchrl_hdt.modules import inject_adapters, make_dt_actor
-    >>> from torchrl_hdt.presets import get_preset, build_model
-    >>> spec = get_preset("hdt-small")
+    >>> from torchrl_hdt.presets import get_model, build_model
+    >>> spec = get_model("hdt-small")
     >>> dt, _ = build_model(spec, obs_dim=6, act_dim=2)
     >>> _ = inject_adapters(dt, "adapter", 16, init="random")
     >>> path = export_policy(make_dt_actor(dt), spec, 6, 2, f"{tempfile.mkdtemp()}/p.safetensors")
@@ -70,7 +70,7 @@ def export_policy(actor: nn.Module, spec: HDTSpec, obs_dim: int, act_dim: int, p
 
     Args:
         actor: the adapted window actor (``Adaptation.actor``) or its DT.
-        spec: the model spec it was built from (e.g. ``get_preset(cfg.model)``).
+        spec: the model spec it was built from (e.g. ``get_model(cfg.model)``).
         obs_dim, act_dim: the suite's sizes.
         path: the ``.safetensors`` file.
         context: K for the env policy (default: the spec's backbone context).

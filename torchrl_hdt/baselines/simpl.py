@@ -1,10 +1,10 @@
 """SiMPL's offline stages (Nam et al., 2022), scaled down: skills, then meta-training, both from
 the training tasks' expert data.
 
-1. **Skills** (SPiRL, ``cfg.pretrain_iterations`` iterations of ``spec.updates_per_iteration``
+1. **Skills** (SPiRL, ``cfg.offline.pretrain_iterations`` iterations of ``spec.updates_per_iteration``
    updates): the skill VAE and skill prior (:class:`~torchrl_hdt.baselines.simpl_networks.SkillModel`)
    on windows of ``H`` steps drawn uniformly from every expert episode of the training tasks.
-2. **Meta-training** (``cfg.hypernet_iterations`` iterations, HDT's second offline stage's
+2. **Meta-training** (``cfg.offline.hypernet_iterations`` iterations, HDT's second offline stage's
    count): every expert episode becomes high-level transitions ``(s_t, z_t, R_t, s_{t+H})``
    (``z_t`` the skill posterior's mean of ``a_{t:t+H}``, ``R_t`` the sum of the ``H`` rewards),
    one per step ``t``. Each update draws, per training task, a context of ``spec.context_size``
@@ -292,7 +292,7 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
         return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
 
     torch.manual_seed(seed)
-    Stage("simpl-skills", directory, cfg.pretrain_iterations, cfg.checkpoint_interval, logger, progress).run(
+    Stage("simpl-skills", directory, cfg.offline.pretrain_iterations, cfg.checkpoint_interval, logger, progress).run(
         {"skills": fit}, skill_step)
     skills.eval().requires_grad_(False)  # frozen from here on
 
@@ -316,7 +316,7 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
         return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
 
     torch.manual_seed(seed)
-    Stage("simpl-meta", directory, cfg.hypernet_iterations, cfg.checkpoint_interval, logger, progress).run(
+    Stage("simpl-meta", directory, cfg.offline.hypernet_iterations, cfg.checkpoint_interval, logger, progress).run(
         {"learner": learner, "encoder": encoder}, meta_step)
     encoder.eval().requires_grad_(False)
     return SimplOffline(suite, dataset, spec, skills, encoder, learner, stats, splits, key)

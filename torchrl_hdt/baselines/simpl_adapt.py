@@ -1,13 +1,13 @@
 """SiMPL's adaptation to an unseen task, in the calls the reproduction runner makes
 (:func:`~torchrl_hdt.train.runner.run_adaptation`): greedy evaluation and meta-LfO.
 
-SiMPL's target-task learning, at HDT's online budget: ``cfg.lfo_iterations`` iterations of
-``cfg.lfo_episodes_per_iteration`` episodes (TorchRL's ``Collector``, each episode with its own
+SiMPL's target-task learning, at HDT's online budget: ``cfg.lfo.iterations`` iterations of
+``cfg.lfo.episodes_per_iteration`` episodes (TorchRL's ``Collector``, each episode with its own
 seed, :func:`~torchrl_hdt.train.protocol.episode_seeds`), the high-level policy choosing a skill
 every ``H`` steps. The first iteration runs the meta-trained policy with the task embedding's
 prior mean (``e = 0``); the task encoder then infers ``e`` (its posterior mean) from that
 iteration's high-level transitions, and ``e`` stays fixed. After every iteration
-``cfg.lfo_updates_per_iteration`` updates of TorchRL's ``SACLoss`` (learning rate
+``cfg.lfo.updates_per_iteration`` updates of TorchRL's ``SACLoss`` (learning rate
 ``spec.finetune_lr``, the HDT paper's 5e-5) train a copy of the meta-trained actor and critics on
 every online high-level transition so far, regularised towards the frozen meta-trained policy
 ``pi_meta(z | s, e)`` (SiMPL's target-task objective: its log-probability in the reward, see
@@ -15,7 +15,7 @@ every online high-level transition so far, regularised towards the frozen meta-t
 are never changed; the demonstration is not read (SiMPL does not use demonstrations).
 
 Exploration is SiMPL's own: skills are sampled from ``pi`` (SAC's stochastic policy), not HDT's
-ε-greedy actions; the first ``cfg.lfo_greedy_episodes`` envs of every iteration run greedily, as
+ε-greedy actions; the first ``cfg.lfo.greedy_episodes`` envs of every iteration run greedily, as
 HDT's. The paper runs SiMPL in meta-LfO only: it has no meta-IL here (:meth:`SimplAdaptation.meta_il`
 refuses). Greedy evaluation (the "no-FT" column before, the result after) uses the skill means.
 """
@@ -85,18 +85,18 @@ class SimplAdaptation:
     def meta_lfo(self, suite: Suite, task, demo: TensorDictBase, cfg: PipelineConfig, directory: str | Path,
                  seed: int = 0, logger=None, progress: bool = True, name: str = "meta_lfo", env=None) -> dict:
         """Online fine-tuning (see the module docstring) in ``env``, a batch of
-        ``cfg.lfo_episodes_per_iteration`` envs of ``task``; ``demo`` is not read.
+        ``cfg.lfo.episodes_per_iteration`` envs of ``task``; ``demo`` is not read.
 
         Returns the stage result; its ``history`` has, per iteration, the collected episodes'
         ``success_rate``, ``return``, the losses, ``episodes`` (online episodes so far) and the
         per-episode ``success`` flags, as HDT's meta-LfO."""
-        n_envs, horizon, n_greedy = cfg.lfo_episodes_per_iteration, suite.max_episode_steps, cfg.lfo_greedy_episodes
+        n_envs, horizon, n_greedy = cfg.lfo.episodes_per_iteration, suite.max_episode_steps, cfg.lfo.greedy_episodes
         if env is None or env.batch_size.numel() != n_envs:
             raise ValueError(f"meta-LfO needs a batch of {n_envs} envs of the task (make_rollout_env)")
         task, h = suite.task(task), self.spec.horizon
         collector = make_collector(env, self.policy([False] * n_greedy + [True] * (n_envs - n_greedy)), horizon)
         per_episode = len(range(0, horizon - h, h))
-        buffer = transition_buffer(batch_size=self.spec.batch_size, capacity=max(1, cfg.lfo_iterations * n_envs
+        buffer = transition_buffer(batch_size=self.spec.batch_size, capacity=max(1, cfg.lfo.iterations * n_envs
                                                                                   * per_episode))
 
         def step(it: int) -> dict:
@@ -110,7 +110,7 @@ class SimplAdaptation:
             transitions.set("regulariser_log_prob", self._regulariser_log_prob(transitions))
             buffer.extend(transitions)
             metrics = []
-            for _ in range(cfg.lfo_updates_per_iteration):
+            for _ in range(cfg.lfo.updates_per_iteration):
                 batch = to_device(buffer.sample(), self.learner.device)
                 batch = with_task_embedding(batch, self.learner.task_embedding)
                 metrics.append(self.learner.update(regularised(batch, self.spec.alpha)))
@@ -121,7 +121,7 @@ class SimplAdaptation:
 
         torch.manual_seed(seed)
         try:
-            return Stage(name, directory, cfg.lfo_iterations, cfg.checkpoint_interval, logger, progress).run(
+            return Stage(name, directory, cfg.lfo.iterations, cfg.checkpoint_interval, logger, progress).run(
                 {"learner": self.learner, "buffer": buffer}, step)
         finally:
             collector.shutdown(close_env=False)

@@ -1,7 +1,7 @@
 """Data-parallel offline training over ``torch.distributed``, launched by ``torchrun``.
 
     torchrun --nproc_per_node 2 examples/meta_lfo.py           # 2 processes, gloo on the CPU
-    torchrun --nproc_per_node 8 examples/meta_lfo.py --set device=cuda   # 8 GPUs, nccl
+    torchrun --nproc_per_node 8 examples/meta_lfo.py device=cuda   # 8 GPUs, nccl
 
 Under ``torchrun`` (``WORLD_SIZE`` > 1) DT pre-training and hypernetwork training run data-parallel:
 
