@@ -34,7 +34,7 @@ def worker(size: str, updates: int, threads: int) -> None:
     from tensordict import TensorDict
 
     from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
-    from torchrl_hdt.objectives import ActionMSELoss
+    from torchrl_hdt.objectives import make_dt_loss
     from torchrl_hdt.train.distributed import init_distributed, is_main, world
     from torchrl_hdt.train.learner import Learner
 
@@ -43,7 +43,7 @@ def worker(size: str, updates: int, threads: int) -> None:
     s = SIZES[size]
     torch.manual_seed(0)
     dt = DecisionTransformer(39, 4, s["embed_dim"], s["n_layers"], s["n_heads"], context=20)
-    learner = Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), lr=1e-4)
+    learner = Learner(make_dt_loss(make_dt_actor(dt)), dt.parameters(), lr=1e-4)
     b, k = s["batch"] // n, 20
     g = torch.Generator().manual_seed(rank)
     ends = torch.randint(0, 200, (b,), generator=g)

@@ -89,7 +89,8 @@ def make_peer(embed_dim: int, n_layers: int, n_heads: int, dropout: float = 0.1)
 
 
 def ours_loss(model, batch: dict) -> torch.Tensor:
-    """ActionMSELoss's masked mean: padded steps are out of the mean."""
+    """The stages' loss (``make_dt_loss``: ``DTLoss`` with ``loss_mask_key="mask"``) on plain tensors:
+    padded steps are out of the mean."""
     pred = model(batch["observation"], batch["action"], batch["return_to_go"], batch["timestep"],
                  batch["mask"])
     err = (pred.float() - batch["action"]).pow(2).mean(-1)

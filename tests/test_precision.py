@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
-from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.objectives import make_dt_loss
 from torchrl_hdt.precision import _cpu_flags, bf16_is_fast, resolve_autocast
 from torchrl_hdt.train.config import get_pipeline_preset
 from torchrl_hdt.train.learner import Learner
@@ -30,10 +30,10 @@ def test_presets_default_to_auto_and_learner_resolves_it():
     assert get_pipeline_preset("paper").autocast == "auto"
     assert get_pipeline_preset("small").autocast == "auto"
     dt = DecisionTransformer(6, 2, embed_dim=32)
-    learner = Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), autocast="auto")
+    learner = Learner(make_dt_loss(make_dt_actor(dt)), dt.parameters(), autocast="auto")
     assert learner.autocast is bf16_is_fast("cpu")
     with pytest.raises(ValueError):
-        Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), autocast="sometimes")
+        Learner(make_dt_loss(make_dt_actor(dt)), dt.parameters(), autocast="sometimes")
 
 
 def test_rollout_context_takes_auto_and_refuses_junk():

@@ -2,7 +2,7 @@
 
 The losses are TorchRL's, never re-implemented: ``TD3BCLoss``, ``CQLLoss`` and ``IQLLoss`` (two
 Q-networks each, targets updated by ``SoftUpdate``), and for BC the action-MSE loss every HDT stage
-uses (:class:`~torchrl_hdt.objectives.ActionMSELoss`, on the actor's ``"action"``). Every
+uses (:func:`~torchrl_hdt.objectives.make_dt_loss`, TorchRL's ``DTLoss`` on the actor's ``"action"``). Every
 ``loss_*`` term of a loss (but CQL's warm-up ``loss_actor_bc``) is summed into one backward pass and one Adam step (TorchRL's losses
 detach what each term must not train), with the actor's parameters at ``actor_lr`` and the rest
 (critics, CQL's entropy coefficient) at ``critic_lr``.
@@ -31,7 +31,7 @@ from torchrl.objectives import CQLLoss, IQLLoss, LossModule, SoftUpdate, TD3BCLo
 from torchrl_hdt.baselines.networks import (GreedyPolicy, NormalizedMLP, action_spec, make_actor, make_qvalue,
                                             make_value)
 from torchrl_hdt.baselines.specs import BaselineSpec
-from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.objectives import make_dt_loss
 
 __all__ = ["Agent", "make_loss"]
 
@@ -45,9 +45,8 @@ def make_loss(spec: BaselineSpec, actor: TensorDictModuleBase, obs_dim: int, act
     """The TorchRL loss of ``spec.algorithm`` training ``actor`` and fresh critics (normalising
     with ``stats``: they are copied into the loss's target networks as it is built)."""
     if spec.algorithm == "bc":
-        loss = ActionMSELoss(actor)
-        loss.set_keys(action_pred="action")  # the actor overwrites "action" in a copy; the target is read first
-        return loss
+        # the actor overwrites "action" in a copy; the target is read first
+        return make_dt_loss(actor, action_pred="action")
     qvalue = _with_stats(make_qvalue(obs_dim, act_dim, spec.hidden), stats)
     kwargs = dict(loss_function="l2", **spec.loss_kwargs)
     if spec.algorithm == "td3bc":

@@ -1,3 +1,3 @@
-from torchrl_hdt.objectives.action_mse import ActionMSELoss
+from torchrl_hdt.objectives.dt_loss import make_dt_loss
 
-__all__ = ["ActionMSELoss"]
+__all__ = ["make_dt_loss"]

@@ -13,9 +13,9 @@ from typing import Iterable
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.objectives import LossModule
 
 from torchrl_hdt.device import to_device
-from torchrl_hdt.objectives import ActionMSELoss
 from torchrl_hdt.precision import resolve_autocast
 from torchrl_hdt.train.distributed import all_reduce_gradients, world
 
@@ -23,7 +23,7 @@ __all__ = ["Learner"]
 
 
 class Learner:
-    """AdamW + warm-up + clipping around an :class:`~torchrl_hdt.objectives.ActionMSELoss`.
+    """AdamW + warm-up + clipping around the stages' loss (:func:`~torchrl_hdt.objectives.make_dt_loss`).
 
     Args:
         loss: the loss module (its actor is run on every batch).
@@ -35,14 +35,14 @@ class Learner:
     Examples:
         >>> import torch
         >>> from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
-        >>> from torchrl_hdt.objectives import ActionMSELoss
+        >>> from torchrl_hdt.objectives import make_dt_loss
         >>> dt = DecisionTransformer(6, 2, embed_dim=32)
-        >>> learner = Learner(ActionMSELoss(make_dt_actor(dt)), dt.parameters(), lr=1e-3)
+        >>> learner = Learner(make_dt_loss(make_dt_actor(dt)), dt.parameters(), lr=1e-3)
         >>> learner.state_dict().keys()
         dict_keys(['optimizer', 'scheduler'])
     """
 
-    def __init__(self, loss: ActionMSELoss, params: Iterable[torch.nn.Parameter], lr: float = 1e-4,
+    def __init__(self, loss: LossModule, params: Iterable[torch.nn.Parameter], lr: float = 1e-4,
                  weight_decay: float = 1e-4, warmup_steps: int = 0, grad_clip: float | None = 0.25,
                  autocast: bool | str = False):
         self.loss = loss
@@ -78,11 +78,11 @@ class Learner:
         return float(loss.detach())
 
     def _count(self, batch: TensorDictBase) -> torch.Tensor:
-        """The number of steps the loss averages over (its mask's, else every step)."""
-        keys = self.loss.tensor_keys
-        mask = batch.get(keys.mask, None)
+        """The number of steps the loss averages over (its ``loss_mask_key``'s, else every step)."""
+        key = self.loss.loss_mask_key
+        mask = None if key is None else batch.get(key, None)
         if mask is None:
-            return torch.tensor(float(batch.get(keys.action_target).shape[:-1].numel()))
+            return torch.tensor(float(batch.get(self.loss.tensor_keys.action_target).shape[:-1].numel()))
         return mask.sum().float().clamp_min(1.0)
 
     def state_dict(self) -> dict:

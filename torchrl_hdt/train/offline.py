@@ -12,7 +12,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.data.sampler import MultiTaskSampler
-from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.objectives import make_dt_loss
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import barrier, broadcast_module, world
 from torchrl_hdt.train.learner import Learner
@@ -49,7 +49,7 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     broadcast_module(actor)  # a fresh model starts alike on every rank
     sampler = MultiTaskSampler(dataset, tasks, batch_per_task=cfg.batch_per_task, context=cfg.context,
                                seed=seed, shard=(rank, world_size))
-    learner = Learner(ActionMSELoss(actor), params, lr=cfg.lr, weight_decay=cfg.weight_decay,
+    learner = Learner(make_dt_loss(actor), params, lr=cfg.lr, weight_decay=cfg.weight_decay,
                       warmup_steps=cfg.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     state = {f"module{i}": m for i, m in enumerate(trained)}
     state.update(learner=learner, sampler=GeneratorState(sampler.generator))
