@@ -102,3 +102,40 @@ def test_epsilon_greedy_marks_explored_steps():
     td = EpsilonGreedy(0.5, seed=1)(TensorDict(action=torch.full((100, 2), 0.25), batch_size=[100]))
     changed = (td["action"] != 0.25).any(-1)
     assert torch.equal(td["explored"].squeeze(-1), changed)
+
+
+def test_epsilon_greedy_is_torchrls_egreedy_and_honours_the_exploration_type():
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    from torchrl.modules import EGreedyModule
+
+    explore = EpsilonGreedy([1.0, 1.0, 0.0], seed=0)
+    assert isinstance(explore, EGreedyModule)
+    td = TensorDict(action=torch.full((3, 2), 0.25), batch_size=[3])
+    for kind in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN):
+        with set_exploration_type(kind):
+            out = explore(td.clone())
+        assert torch.equal(out["action"], td["action"]) and not out["explored"].any(), kind
+    with set_exploration_type(ExplorationType.RANDOM):
+        out = explore(td.clone())
+    assert out["explored"].squeeze(-1).tolist() == [True, True, False]
+    assert (out["action"][:2] != 0.25).all() and torch.equal(out["action"][2], td["action"][2])
+
+
+def test_epsilon_greedy_reads_the_bounds_of_a_batched_spec():
+    from torchrl.data import Bounded
+
+    low = torch.tensor([[-1.0, 0.0], [2.0, 3.0]])
+    spec = Bounded(low, low + 0.5, shape=(2, 2))
+    out = EpsilonGreedy(1.0, spec=spec, seed=0)(TensorDict(action=torch.zeros(2, 2), batch_size=[2]))["action"]
+    assert ((out >= low) & (out <= low + 0.5)).all()
+    with pytest.raises(ValueError, match="spec must be a bounded"):
+        EpsilonGreedy(0.1, spec=object())
+
+
+def test_epsilon_greedy_follows_the_actions_device_and_dtype():
+    explore = EpsilonGreedy([0.0, 1.0], seed=0)
+    td = TensorDict(action=torch.zeros(2, 2, dtype=torch.float64), batch_size=[2])
+    out = explore(td)
+    assert out["action"].dtype == torch.float64 and out["explored"].dtype == torch.bool
+    assert out["explored"].device == out["action"].device and out["explored"].shape == (2, 1)
+    assert explore.eps.tolist() == [0.0, 1.0] and "eps" in dict(explore.named_buffers())

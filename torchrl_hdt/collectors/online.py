@@ -6,8 +6,8 @@ The pieces, all standard TorchRL but the ε-greedy module and the window samplin
   ``SerialEnv`` / ``ParallelEnv``), with
   TorchRL's ``TargetReturn`` writing ``return_to_go`` (the demo's return, reduced by the rewards
   collected so far) for the DT to condition on;
-* :class:`EpsilonGreedy`: with probability ε a uniformly random action (hand-written: TorchRL's
-  ``EGreedyModule`` works on discrete action specs only);
+* :class:`EpsilonGreedy`: TorchRL's ``EGreedyModule`` on the bounded continuous action, with
+  per-env rates and the ``"explored"`` flags;
 * :func:`make_collector`: TorchRL's ``Collector``, one batch = one whole episode of every env;
 * :class:`OnlineEpisodeBuffer`: a ``TensorDictReplayBuffer`` over ``LazyTensorStorage`` with
   TorchRL's ``Reward2GoTransform`` relabeling every stored episode's ``return_to_go`` with its
@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.transforms import Reward2GoTransform, TargetReturn
+from torchrl.envs.utils import ExplorationType, exploration_type
+from torchrl.modules import EGreedyModule
 
 from torchrl_hdt.data.sampler import gather_windows
 from torchrl_hdt.envs.suite import Suite
@@ -34,37 +36,59 @@ EPISODE_KEYS = ("observation", "action", "return_to_go", "explored", ("next", "r
                 ("next", "success"), ("next", "done"), ("next", "truncated"), ("next", "terminated"))
 
 
-class EpsilonGreedy(TensorDictModuleBase):
-    """Replaces ``"action"`` by a uniform random action in ``[low, high]`` with probability ``eps``
-    (independently for every env of the batch), and writes which steps explored (``"explored"``,
-    bool ``[..., 1]``) so that training can leave random actions out of the imitation targets.
+class EpsilonGreedy(EGreedyModule):
+    """TorchRL's ``EGreedyModule`` on a bounded continuous action, with a rate per env of the batch
+    and the ``"explored"`` flags (bool ``[..., 1]``) that training needs to leave random actions
+    out of the imitation targets.
+
+    With probability ``eps`` (independently for every env of the batch) ``"action"`` is replaced by
+    a uniform draw in the spec's ``[low, high]``. As ``EGreedyModule``, it explores only under
+    ``set_exploration_type(RANDOM)`` (TorchRL's collectors' default) or when no type is set; under
+    ``DETERMINISTIC`` / ``MODE`` / ``MEAN`` the action is left alone and every flag is false.
+    ``eps`` is a buffer (``step()`` anneals it towards ``eps_end`` as in TorchRL; the stages keep
+    it constant). Two departures from ``EGreedyModule``, on purpose: the draws come from the
+    module's own ``torch.Generator`` (seeded, see :meth:`set_seed`; ``spec.rand()`` would read the
+    global RNG and tie rollouts to whatever ran before), and the action may live on another device
+    than the module (rates, flags and random actions are moved to the action's device).
 
     Args:
         eps: exploration rate ε (paper: 0.2); a 1-D sequence gives every env of the batch its own
             rate (e.g. ``[0.0, 0.2, 0.2]``: the first env runs greedily).
-        low, high: action bounds (scalars or tensors).
+        low, high: action bounds (scalars or tensors), when no ``spec`` is given.
+        spec: a bounded action spec (e.g. ``env.action_spec``); its bounds win over ``low`` / ``high``.
         action_key: where the action is.
         explored_key: where the exploration flags go.
-        seed: seeds the module's own generator (see :meth:`set_seed`).
+        seed: seeds the module's own generator.
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
+        >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
         >>> explore = EpsilonGreedy(eps=1.0, low=-1.0, high=1.0, seed=0)
         >>> td = explore(TensorDict(action=torch.zeros(1000, 2), batch_size=[1000]))
         >>> bool((td["action"] != 0).all()), bool((td["action"].abs() <= 1).all())
         (True, True)
+        >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
+        ...     td = explore(TensorDict(action=torch.zeros(3, 2), batch_size=[3]))
+        >>> td["action"].abs().sum().item(), td["explored"].any().item()
+        (0.0, False)
     """
 
-    def __init__(self, eps: float, low=-1.0, high=1.0, action_key: str = "action",
-                 explored_key: str = "explored", seed: int = 0):
-        super().__init__()
+    def __init__(self, eps, low=-1.0, high=1.0, *, spec: Bounded | None = None, action_key: NestedKey = "action",
+                 explored_key: NestedKey = "explored", seed: int = 0):
         rates = torch.as_tensor(eps, dtype=torch.float32)
         if rates.dim() > 1 or not bool(((rates >= 0) & (rates <= 1)).all()):
             raise ValueError(f"eps must be a rate in [0, 1] or a 1-D sequence of them, got {eps}")
-        self.eps, self.action_key, self.explored_key = rates, action_key, explored_key
-        self.low, self.high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
-        self.in_keys = [action_key]
+        if spec is None:
+            low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+            spec = Bounded(low, high, shape=torch.broadcast_shapes(low.shape, high.shape))
+        elif not hasattr(spec, "space") or not hasattr(spec.space, "low"):
+            raise ValueError(f"spec must be a bounded (Bounded) action spec, got {type(spec).__name__}")
+        super().__init__(spec, eps_init=1.0, eps_end=1.0, action_key=action_key)
+        self.eps_init, self.eps_end, self.eps = rates, rates.clone(), rates.clone()  # the buffers, per env
+        self.register_buffer("low", spec.space.low.detach().float().clone())
+        self.register_buffer("high", spec.space.high.detach().float().clone())
+        self.explored_key = explored_key
         self.out_keys = [action_key, explored_key]
         self.generator = torch.Generator()
         self.set_seed(seed)
@@ -74,17 +98,18 @@ class EpsilonGreedy(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(self.action_key)
-        batch = action.shape[:-1]
+        batch, device = action.shape[:-1], action.device
         if self.eps.dim() and self.eps.shape[0] != batch[-1:].numel():
             raise ValueError(f"{self.eps.shape[0]} per-env exploration rates for a batch of "
                              f"{tuple(batch)} actions")
-        if not bool(self.eps.any()):
-            explore = torch.zeros(batch, dtype=torch.bool)
-        else:
-            explore = torch.rand(batch, generator=self.generator) < self.eps
-            random = self.low + (self.high - self.low) * torch.rand(action.shape, generator=self.generator)
-            tensordict.set(self.action_key, torch.where(explore.unsqueeze(-1), random.to(action), action))
-        tensordict.set(self.explored_key, explore.unsqueeze(-1).to(action.device))
+        explore = torch.zeros(batch, dtype=torch.bool, device=device)
+        if exploration_type() in (ExplorationType.RANDOM, None) and bool(self.eps.any()):
+            explore = torch.rand(batch, generator=self.generator).to(device) < self.eps.to(device)
+            uniform = torch.rand(action.shape, generator=self.generator).to(device)
+            low, high = self.low.to(device), self.high.to(device)
+            random = (low + (high - low) * uniform).to(action.dtype)
+            tensordict.set(self.action_key, torch.where(explore.unsqueeze(-1), random, action))
+        tensordict.set(self.explored_key, explore.unsqueeze(-1))
         return tensordict
 
 

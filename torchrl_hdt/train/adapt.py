@@ -30,7 +30,7 @@ from torchrl_hdt.envs.suite import Suite, seed_episodes
 from torchrl_hdt.modules import (PromptTuner, RolloutContext, freeze_all_but_adapters,
                                  inject_adapters, make_dt_actor, make_pdt_actor)
 from torchrl_hdt.modules.specs import HDTSpec
-from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.objectives import make_dt_loss
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.protocol import episode_seeds
@@ -120,7 +120,7 @@ def meta_il(adaptation: Adaptation, demo: TensorDictBase, cfg: PipelineConfig, d
     if "action" not in demo.keys():
         raise ValueError("meta-IL needs the demonstration's expert actions (no 'action' key)")
     demo = demo.select("observation", "action", "return_to_go").to_tensordict()
-    learner = Learner(ActionMSELoss(adaptation.actor), adaptation.parameters(), lr=cfg.lfo_lr,
+    learner = Learner(make_dt_loss(adaptation.actor), adaptation.parameters(), lr=cfg.lfo_lr,
                       weight_decay=cfg.weight_decay, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
 
@@ -138,9 +138,8 @@ def make_lfo_policy(adaptation: Adaptation, suite: Suite, cfg: PipelineConfig, e
     """The rollout policy of meta-LfO: the adapted DT on the last K steps, then ε-greedy with the
     first ``lfo_greedy_episodes`` envs of the batch greedy (``policy.exploration``)."""
     n_envs, n_greedy = env.batch_size.numel(), cfg.lfo_greedy_episodes
-    low, high = env.action_spec.space.low, env.action_spec.space.high
     rates = [0.0] * n_greedy + [cfg.eps] * (n_envs - n_greedy)
-    explore = EpsilonGreedy(rates, low[0] if low.dim() > 1 else low, high[0] if high.dim() > 1 else high)
+    explore = EpsilonGreedy(rates, spec=env.action_spec)
     return RolloutContext(adaptation.actor, cfg.context, suite.obs_dim, suite.act_dim,
                           exploration=explore, autocast=cfg.autocast)
 
@@ -201,8 +200,7 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     policy = make_lfo_policy(adaptation, suite, cfg, env)
     collector = make_collector(env, policy, horizon)
     buffer = OnlineEpisodeBuffer(cfg.lfo_iterations * n_envs, horizon)
-    loss = ActionMSELoss(adaptation.actor)
-    loss.set_keys(mask="target_mask")  # which executed actions are targets: imitation_mask
+    loss = make_dt_loss(adaptation.actor, mask="target_mask")  # which executed actions are targets: imitation_mask
     learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo_lr, weight_decay=cfg.weight_decay,
                       grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
