@@ -10,7 +10,8 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_hdt.data.collect import collect
-from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, episode_layout, write_json, write_task
+from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, episode_layout, write_task
+from torchrl_hdt.io import write_json
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.train import demo_without_actions, get_pipeline_preset

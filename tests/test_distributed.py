@@ -15,6 +15,7 @@ from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
 from torchrl_hdt.train import get_pipeline_preset
 from torchrl_hdt.train.distributed import all_reduce_gradients, world
 from torchrl_hdt.train.offline import fit_offline
+from torchrl_hdt.train.stage import Stage
 
 CFG = get_pipeline_preset("tiny").replace(batch_per_task=4, updates_per_iteration=2, warmup_steps=1,
                                           checkpoint_interval=1, autocast=False)
@@ -75,9 +76,9 @@ def test_two_processes_make_the_single_process_updates(data, tmp_path):
     got = torch.load(out / "final.pt")
     for k, v in expected.items():
         torch.testing.assert_close(got[k], v, rtol=1e-5, atol=1e-6, msg=k)
-    ckpt = torch.load(out / "pretrain.pt", weights_only=True)
+    ckpt = Stage("pretrain", out, 3).record()
     assert ckpt["iteration"] == 3 and len(ckpt["history"]) == 3
-    single = torch.load(tmp_path / "single" / "pretrain.pt", weights_only=True)
+    single = Stage("pretrain", tmp_path / "single", 3).record()
     for a, b in zip(ckpt["history"], single["history"]):  # logged losses: the mean over both ranks
         assert a["loss"] == pytest.approx(b["loss"], rel=1e-5)
 

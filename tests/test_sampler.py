@@ -3,7 +3,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_hdt.data.dataset import ExpertDataset, episode_layout, write_json, write_task
+from torchrl_hdt.data.dataset import ExpertDataset, episode_layout, write_task
+from torchrl_hdt.io import write_json
 from torchrl_hdt.data.sampler import MultiTaskSampler, demo_batch, gather_windows
 
 T, OBS, ACT, E, D = 9, 4, 2, 5, 3

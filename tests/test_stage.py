@@ -1,7 +1,11 @@
+import random
+
+import numpy as np
 import pytest
 import torch
+from torchrl.checkpoint import Checkpoint, StateDictCheckpointAdapter
 
-from torchrl_hdt.train.stage import GeneratorState, Stage, atomic_save
+from torchrl_hdt.train.stage import GeneratorState, Stage
 
 
 class Boom(RuntimeError):
@@ -65,22 +69,6 @@ def test_more_iterations_extend_a_finished_stage_and_fewer_are_refused(tmp_path)
         run(tmp_path, iterations=5)
 
 
-def test_atomic_save_leaves_no_partial_file(tmp_path, monkeypatch):
-    path = tmp_path / "x.pt"
-    atomic_save({"a": 1}, path)
-
-    def broken(obj, f):
-        with open(f, "wb") as fh:
-            fh.write(b"half")
-        raise OSError("disk full")
-
-    monkeypatch.setattr(torch, "save", broken)
-    with pytest.raises(OSError):
-        atomic_save({"a": 2}, path)
-    monkeypatch.undo()
-    assert torch.load(path) == {"a": 1}
-
-
 def test_bad_arguments(tmp_path):
     with pytest.raises(ValueError):
         Stage("x", tmp_path, iterations=3, interval=0)
@@ -113,12 +101,29 @@ def test_both_checkpoints_damaged_is_one_clear_error(tmp_path):
         Stage("fit", tmp_path, 7).done
 
 
+class Pickled:
+    def state_dict(self):
+        return {"x": Boom()}
+
+    def load_state_dict(self, state):
+        pass
+
+
 def test_a_checkpoint_that_is_not_a_stage_checkpoint(tmp_path):
-    torch.save({"weights": torch.zeros(2)}, tmp_path / "fit.pt")
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "fit.pt")  # a torch.save file is no Checkpoint
+    with pytest.raises(ValueError, match="fit.pt: CheckpointError"):
+        run(tmp_path)
+    Checkpoint(format="archive", weights=torch.nn.Linear(1, 1)).save(tmp_path / "fit.pt")
     with pytest.raises(ValueError, match="not a stage checkpoint"):
         run(tmp_path)
-    torch.save({"x": Boom()}, tmp_path / "fit.pt")  # pickled code: refused by weights_only
-    with pytest.raises(ValueError, match="fit.pt: UnpicklingError"):
+    (tmp_path / "fit.pt").unlink()
+    run(tmp_path / "pickled")
+    ckpt = Checkpoint(format="archive")
+    names = Checkpoint.manifest(tmp_path / "pickled" / "fit.pt")["components"]
+    for name in names:  # the same components, one of them pickled code: refused by weights_only
+        ckpt.register(name, Pickled(), adapter=StateDictCheckpointAdapter(payload_format="torch"))
+    ckpt.save(tmp_path / "fit.pt")
+    with pytest.raises(ValueError, match="fit.pt: CheckpointError: Failed to load .*Weights only load failed"):
         run(tmp_path)
 
 
@@ -133,7 +138,8 @@ def test_stale_temporaries_are_removed(tmp_path, monkeypatch):
         run(tmp_path)
     assert list(tmp_path.iterdir()) == []  # the failed save removed its temporary
     monkeypatch.undo()
-    (tmp_path / ".fit.pt.tmp123").write_bytes(b"left by a killed process")
+    (tmp_path / ".fit.pt.tmp-123").write_bytes(b"left by a killed process")
+    (tmp_path / "..fit.pt.tmp-123.stage-4").mkdir()  # TorchRL's Checkpoint stages inside it
     run(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.prev.pt", "fit.pt"]
 
@@ -148,3 +154,48 @@ def test_ctrl_c_says_which_stage_stopped_where(tmp_path):
 
     with pytest.raises(KeyboardInterrupt, match=r"stage fit stopped in iteration 5 of 7 \(checkpointed: 4 iterations"):
         Stage("fit", tmp_path, 7, interval=2, progress=False).run({"net": net}, step)
+
+
+def draws(directory, iterations=6, fail_at=None):
+    """A stage whose every step draws from the global Python, NumPy and torch RNGs."""
+    random.seed(0), np.random.seed(0), torch.manual_seed(0)
+
+    def step(it):
+        if it == fail_at:
+            raise Boom()
+        return {"python": random.random(), "numpy": float(np.random.rand()), "torch": torch.rand(()).item()}
+
+    return Stage("draw", directory, iterations, interval=2, progress=False).run({}, step)["history"]
+
+
+@pytest.mark.parametrize("fail_at", [1, 3, 4])
+def test_resume_restores_the_python_numpy_and_torch_rngs(tmp_path, fail_at):
+    ref = draws(tmp_path / "a")
+    with pytest.raises(Boom):
+        draws(tmp_path / "b", fail_at=fail_at)
+    random.seed(1), np.random.seed(1), torch.manual_seed(1)  # whatever ran in between
+    assert draws(tmp_path / "b") == ref
+    assert len({h["numpy"] for h in ref}) == len(ref)
+
+
+def test_the_checkpoint_is_torchrls_and_record_reads_it_without_the_state(tmp_path):
+    run(tmp_path)
+    manifest = Checkpoint.manifest(tmp_path / "fit.pt")
+    assert manifest["format"] == "torchrl.checkpoint" and manifest["container"] == "archive"
+    assert set(manifest["components"]) == {"stage", "rng", "state.net", "state.opt", "state.gen"}
+    state = torch.get_rng_state()
+    record = Stage("fit", tmp_path, 7).record()
+    assert record["iteration"] == 7 and record["done"] and len(record["history"]) == 7
+    assert torch.equal(torch.get_rng_state(), state)  # reading the record leaves the RNGs alone
+    assert Stage("none", tmp_path, 7).record() is None
+
+
+def test_a_non_writer_reads_but_never_writes(tmp_path):
+    net, opt, gen = make()
+    Stage("fit", tmp_path, 3, writer=False, progress=False).run({"net": net}, lambda it: {})
+    assert list(tmp_path.iterdir()) == []
+    run(tmp_path, iterations=4)
+    (tmp_path / ".fit.pt.tmp-1").write_bytes(b"rank 0's save in progress")
+    out = Stage("fit", tmp_path, 4, writer=False, progress=False).run({"net": net, "opt": opt,
+                                                                       "gen": GeneratorState(gen)}, lambda it: {})
+    assert out["resumed_from"] == 4 and (tmp_path / ".fit.pt.tmp-1").exists()

@@ -237,7 +237,7 @@ def _compare(args, p: Plan) -> dict:
             "adaptation_seconds": adapt_seconds,
             "tsne": tsne}
     result = {"meta": meta, "rows": rows, "per_task": per_task_tables, "results": raw}
-    from torchrl_hdt.data.dataset import write_json
+    from torchrl_hdt.io import write_json
 
     write_json(out / "results.json", result)
     text = (f"# {title}\n\n{machine_summary()}; wall time of this invocation per method (s): {timing}; "

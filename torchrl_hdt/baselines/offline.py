@@ -21,7 +21,8 @@ from torchrl_hdt.baselines.agent import Agent
 from torchrl_hdt.baselines.specs import BaselineSpec, get_baseline_preset
 from torchrl_hdt.baselines.transitions import episode_transitions, transition_buffer
 from torchrl_hdt.data.collect import collect
-from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, read_json, write_json
+from torchrl_hdt.data.dataset import ExpertDataset, compute_stats
+from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.protocol import settings_key, task_splits

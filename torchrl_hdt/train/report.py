@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 from typing import Sequence
 
-from torchrl_hdt.data.dataset import write_json
+from torchrl_hdt.io import write_json
 
 __all__ = ["print_table", "save_results", "save_plot", "task_rows"]
 

@@ -35,7 +35,7 @@ import torch
 from torchrl_hdt.baselines.adapt import BaselineAdaptation
 from torchrl_hdt.baselines.offline import BaselineOffline
 from torchrl_hdt.collectors.online import make_rollout_env
-from torchrl_hdt.data.dataset import read_json, write_json
+from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.envs.suite import Suite, Task
 from torchrl_hdt.train.adapt import Adaptation, demo_without_actions, meta_il, meta_lfo, prepare_adaptation
 from torchrl_hdt.train.config import PipelineConfig

@@ -3,59 +3,60 @@
 Every stage of the pipeline (DT pre-training, hypernetwork training, meta-IL, meta-LfO) is a
 function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed number of iterations:
 
-* every ``interval`` iterations (and at the end) the whole state — modules, optimisers, random
-  generators, the global torch / Python RNGs, anything with ``state_dict`` — is written to
-  ``<directory>/<name>.pt`` atomically (temporary file, then ``os.replace``), the one before kept
-  as ``<name>.prev.pt``: a stage killed at any point resumes from its last checkpoint, losing at
-  most the current interval, and ends in the same state as an uninterrupted run with the same seed;
-* checkpoints hold tensors, numbers, strings and containers only, and load with
-  ``weights_only=True``; a damaged one (truncated, empty, garbage) falls back to the previous one
-  with a warning, or, if both are, is an error naming the file, the stage and how to restart that
-  stage only; stale temporaries of an interrupted save are removed when the stage starts;
+* every ``interval`` iterations (and at the end) the whole state is written to
+  ``<directory>/<name>.pt`` as a TorchRL :class:`~torchrl.checkpoint.Checkpoint` archive (one ZIP
+  file: a ``manifest.json`` and one component per entry): the stage's own record (iteration,
+  ``done``, history), every object of ``state`` (modules, optimisers, generators, anything with
+  ``state_dict``) and TorchRL's :class:`~torchrl.checkpoint.GlobalRNGState` (Python, NumPy, torch
+  CPU and initialised accelerator RNGs). It is written to a temporary sibling and renamed into
+  place (:func:`torchrl_hdt.io.atomic_path`), the one before kept as ``<name>.prev.pt``: a stage
+  killed at any point resumes from its last checkpoint, losing at most the current interval, and
+  ends in the same state as an uninterrupted run with the same seed;
+* state payloads are ``torch.save`` files inside the archive, loaded with ``weights_only=True``
+  and ``map_location="cpu"`` (``load_state_dict`` copies to the modules' devices); a damaged
+  checkpoint (truncated, empty, garbage, not a stage's) falls back to the previous one with a
+  warning, or, if both are, is an error naming the file, the stage and how to restart that stage
+  only; stale temporaries of an interrupted save are removed when the stage starts;
 * a finished stage's checkpoint is marked done: running it again loads the final state and returns
   at once (a no-op);
 * a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``;
-* Ctrl-C raises a ``KeyboardInterrupt`` whose message says which stage stopped where.
+* Ctrl-C raises a ``KeyboardInterrupt`` whose message says which stage stopped where;
+* ``writer=False`` (data-parallel ranks other than 0) reads rank 0's checkpoints and writes none.
 """
 from __future__ import annotations
 
 import logging
-import os
-import random
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import torch
+from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
 from tqdm.auto import tqdm
 
-__all__ = ["Stage", "GeneratorState", "atomic_save"]
+from torchrl_hdt.io import atomic_path, remove_stale
+
+__all__ = ["Stage", "GeneratorState"]
 
 log = logging.getLogger("torchrl_hdt")
 
-#: what every stage checkpoint holds
-CHECKPOINT_KEYS = {"iteration", "done", "state", "torch_rng", "python_rng", "history"}
+#: the checkpoint components every stage checkpoint holds besides its ``state``
+RECORD, RNG = "stage", "rng"
+#: state payloads are torch.save files, read back with weights_only=True
+_TORCH_PAYLOAD = StateDictCheckpointAdapter(payload_format="torch")
 
 
-def atomic_save(obj: Any, path: str | Path, previous: str | Path | None = None) -> None:
-    """``torch.save`` to a hidden temporary sibling, then ``os.replace``: readers never see half a
-    file, and a failed save (a full disk) removes its temporary.
+class _Record:
+    """The stage's own bookkeeping as a checkpoint component."""
 
-    Args:
-        previous: where the file at ``path`` is moved just before the new one replaces it (so the
-            last two versions are kept).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        torch.save(obj, tmp)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    if previous is not None and path.exists():
-        os.replace(path, previous)
-    os.replace(tmp, path)
+    def __init__(self, iteration: int = 0, done: bool = False, history: list | None = None):
+        self.iteration, self.done, self.history = iteration, done, list(history or [])
+
+    def state_dict(self) -> dict:
+        return {"iteration": self.iteration, "done": self.done, "history": self.history}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.iteration, self.done, self.history = int(state["iteration"]), bool(state["done"]), list(state["history"])
 
 
 class GeneratorState:
@@ -113,56 +114,63 @@ class Stage:
     @property
     def done(self) -> bool:
         """Whether the stage has a finished checkpoint."""
-        ckpt = self._read()
-        return ckpt is not None and bool(ckpt["done"])
+        record = self.record()
+        return record is not None and record["done"]
+
+    def record(self) -> dict | None:
+        """``{"iteration", "done", "history"}`` of the newest readable checkpoint, ``None`` if
+        there is none (the state is not loaded)."""
+        record = self._read(None)
+        return None if record is None else record.state_dict()
+
+    def _checkpoint(self, record: _Record, state: Mapping[str, Any]) -> Checkpoint:
+        ckpt = Checkpoint(format="archive")
+        ckpt.register(RECORD, record, adapter=_TORCH_PAYLOAD)
+        ckpt.register(RNG, GlobalRNGState(), adapter=_TORCH_PAYLOAD)
+        for name, value in state.items():
+            ckpt.register(f"state.{name}", value, adapter=_TORCH_PAYLOAD)
+        return ckpt
 
     def _save(self, state: Mapping[str, Any], iteration: int, history: list) -> None:
         if not self.writer:
             return
-        atomic_save({
-            "iteration": iteration,
-            "done": iteration >= self.iterations,
-            "state": {k: v.state_dict() for k, v in state.items()},
-            "torch_rng": torch.get_rng_state(),
-            "python_rng": random.getstate(),
-            "history": history,
-        }, self.path, previous=self.previous)
+        record = _Record(iteration, iteration >= self.iterations, history)
+        with atomic_path(self.path, previous=self.previous) as tmp:
+            self._checkpoint(record, state).save(tmp)
 
     def _damaged(self, reason: str) -> ValueError:
         return ValueError(f"checkpoint {self.path} of stage {self.name!r} is damaged ({reason}); restart "
                           f"this stage only by deleting it: rm -f {self.path} {self.previous}")
 
-    def _read(self) -> dict | None:
-        """The newest readable checkpoint (``<name>.pt``, else ``<name>.prev.pt``), ``None`` if
-        there is none."""
+    def _read(self, state: Mapping[str, Any] | None) -> _Record | None:
+        """Loads the newest readable checkpoint (``<name>.pt``, else ``<name>.prev.pt``) into
+        ``state`` and the global RNGs (``state=None``: the record only); ``None`` if there is none."""
         errors = []
         for path in (self.path, self.previous):
             if not path.exists():
                 continue
+            record, lacks = _Record(), []
             try:
-                ckpt = torch.load(path, weights_only=True, map_location="cpu")  # loads copy to the device
-                if not isinstance(ckpt, dict) or not CHECKPOINT_KEYS <= ckpt.keys():
+                names = set(Checkpoint.manifest(path)["components"])
+                if not {RECORD, RNG} <= names:
                     raise ValueError("not a stage checkpoint")
-            except Exception as e:  # whatever a damaged file raises: EOFError, UnpicklingError, ...
+                lacks = sorted(k for k in state or {} if f"state.{k}" not in names)
+                if not lacks:
+                    ckpt = self._checkpoint(record, state or {})
+                    ckpt.load(path, components=None if state is not None else {RECORD}, map_location="cpu",
+                              tensor_load_kwargs={"weights_only": True})
+            except Exception as e:  # whatever a damaged file raises: CheckpointError, UnpicklingError, ...
                 errors.append(f"{path.name}: {type(e).__name__}: {(str(e) or 'no message').splitlines()[0]}")
                 continue
+            if lacks:
+                raise self._damaged(f"it lacks {lacks}")
             if errors:
                 log.warning("%s: %s; resuming from the previous checkpoint %s (iteration %d)",
-                            self.name, errors[0], path, ckpt["iteration"])
-            return ckpt
+                            self.name, errors[0], path, record.iteration)
+            return record
         if errors:
             raise self._damaged("; ".join(errors))
         return None
-
-    def _load(self, ckpt: dict, state: Mapping[str, Any]) -> tuple[int, list]:
-        missing = set(state) - set(ckpt["state"])
-        if missing:
-            raise self._damaged(f"it lacks {sorted(missing)}")
-        for k, v in state.items():
-            v.load_state_dict(ckpt["state"][k])
-        torch.set_rng_state(ckpt["torch_rng"])
-        random.setstate(ckpt["python_rng"])
-        return int(ckpt["iteration"]), list(ckpt["history"])
 
     def run(self, state: Mapping[str, Any], step: Callable[[int], Mapping[str, float]]) -> dict:
         """Runs (or resumes, or skips) the stage.
@@ -177,12 +185,12 @@ class Stage:
             ``{"iteration", "resumed_from", "history"}``: ``history`` is the list of every
             iteration's metrics (restored from the checkpoint on resume).
         """
-        for stale in self.directory.glob(f".{self.path.name}.tmp*") if self.writer else ():
-            stale.unlink()  # of an interrupted save
+        if self.writer:
+            remove_stale(self.directory, self.path.name)  # of an interrupted save
         start, history = 0, []
-        ckpt = self._read()
-        if ckpt is not None:
-            start, history = self._load(ckpt, state)
+        record = self._read(state)
+        if record is not None:
+            start, history = record.iteration, record.history
             if start > self.iterations:  # resuming would silently hand back a longer-trained state
                 raise ValueError(f"{self.path} holds {start} iterations of {self.name}, more than the "
                                  f"{self.iterations} asked for; use another directory or delete it")
