@@ -189,6 +189,7 @@ def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_p
         reward = torch.zeros_like(episodes["next", "reward"])
         reward[:, 0, 0] = torch.tensor(next(returns))
         episodes.set(("next", "reward"), reward)
+        episodes.set(("next", "episode_reward"), reward.cumsum(-2))  # as the env's RewardSum sums them
         explored.append(episodes["explored"].reshape(3, -1).any(-1))
         extend(self, episodes)
 

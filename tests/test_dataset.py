@@ -1,12 +1,11 @@
 """The on-disk dataset layout: round trip, returns-to-go, atomicity, statistics, errors."""
-import json
-
 import pytest
 import torch
 from tensordict import TensorDict
 
 from torchrl_hdt.data.dataset import (EPISODE_KEYS, OBS_SCALE_MIN, ExpertDataset, compute_stats,
-                                      episode_layout, return_to_go, write_json, write_task)
+                                      episode_layout, return_to_go, write_task)
+from torchrl_hdt.io import write_json
 
 T, OBS, ACT = 7, 3, 2
 
@@ -65,6 +64,13 @@ def test_return_to_go_is_reverse_cumsum(tmp_path):
     assert torch.equal(layout["return_to_go"], return_to_go(reward))
     torch.testing.assert_close(layout["return_to_go"][:, 0], reward.sum(1))
     torch.testing.assert_close(layout["return_to_go"][:, -1], reward[:, -1])
+
+
+def test_return_to_go_equals_the_former_float64_reverse_cumsum():
+    reward = torch.rand(4, 500, 1) * 10  # long dense episodes, as Meta-World's
+    former = reward.double().flip(-2).cumsum(-2).flip(-2).to(reward.dtype)  # the hand-written version
+    assert torch.equal(return_to_go(reward), former)
+    assert torch.equal(return_to_go(reward[0]), former[0])  # one episode [T, 1]
 
 
 def test_layout_rejects_episodes_that_end_early():
@@ -152,9 +158,3 @@ def test_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="part"):
         write_task(tmp_path, "train", "a", episode_layout(rollouts(1)))
 
-
-def test_json_written_atomically(tmp_path):
-    write_json(tmp_path / "x.json", {"a": 1})
-    write_json(tmp_path / "x.json", {"a": 2})
-    assert json.loads((tmp_path / "x.json").read_text()) == {"a": 2}
-    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]

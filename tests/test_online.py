@@ -139,3 +139,19 @@ def test_epsilon_greedy_follows_the_actions_device_and_dtype():
     assert out["action"].dtype == torch.float64 and out["explored"].dtype == torch.bool
     assert out["explored"].device == out["action"].device and out["explored"].shape == (2, 1)
     assert explore.eps.tolist() == [0.0, 1.0] and "eps" in dict(explore.named_buffers())
+
+
+def test_rollout_env_sums_the_returns_with_rewardsum():
+    from torchrl_hdt.collectors import RETURN_KEY, episode_returns, make_collector, make_rollout_env
+    from torchrl_hdt.envs.suite import get_suite
+
+    suite = get_suite("pointmaze", max_episode_steps=15)
+    env = make_rollout_env(suite, "s3_2-g1_1", 3, 10.0, seed=0)
+    policy = EpsilonGreedy(1.0, spec=env.action_spec, seed=0)  # random actions: rewards vary
+    data = make_collector(env, lambda td: policy(td.set("action", env.action_spec.zero())), 15).rollout()
+    former = data["next", "reward"].sum((-2, -1))  # the sum the code used to take by hand
+    torch.testing.assert_close(episode_returns(data), former, rtol=1e-6, atol=1e-5)
+    torch.testing.assert_close(data["next", RETURN_KEY], data["next", "reward"].cumsum(-2), rtol=1e-6, atol=1e-5)
+    env.close()
+    with pytest.raises(ValueError, match="RewardSum"):
+        episode_returns(data.exclude(("next", RETURN_KEY)))

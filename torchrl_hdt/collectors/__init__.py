@@ -1,4 +1,5 @@
-from torchrl_hdt.collectors.online import (EPISODE_KEYS, EpsilonGreedy, OnlineEpisodeBuffer,
-                                           make_collector, make_rollout_env)
+from torchrl_hdt.collectors.online import (ONLINE_KEYS, RETURN_KEY, EpsilonGreedy, OnlineEpisodeBuffer,
+                                           episode_returns, make_collector, make_rollout_env)
 
-__all__ = ["EpsilonGreedy", "OnlineEpisodeBuffer", "make_collector", "make_rollout_env", "EPISODE_KEYS"]
+__all__ = ["EpsilonGreedy", "OnlineEpisodeBuffer", "episode_returns", "make_collector", "make_rollout_env",
+           "ONLINE_KEYS", "RETURN_KEY"]

@@ -5,7 +5,8 @@ The pieces, all standard TorchRL but the ε-greedy module and the window samplin
 * :func:`make_rollout_env`: a batch of envs of one task (the suite's vectorised env, or a
   ``SerialEnv`` / ``ParallelEnv``), with
   TorchRL's ``TargetReturn`` writing ``return_to_go`` (the demo's return, reduced by the rewards
-  collected so far) for the DT to condition on;
+  collected so far) for the DT to condition on, and TorchRL's ``RewardSum`` the return so far
+  (:func:`episode_returns`);
 * :class:`EpsilonGreedy`: TorchRL's ``EGreedyModule`` on the bounded continuous action, with
   per-env rates and the ``"explored"`` flags;
 * :func:`make_collector`: TorchRL's ``Collector``, one batch = one whole episode of every env;
@@ -21,19 +22,24 @@ from tensordict.utils import NestedKey
 from torchrl.collectors import Collector
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
-from torchrl.envs.transforms import Reward2GoTransform, TargetReturn
+from torchrl.envs.transforms import Compose, Reward2GoTransform, RewardSum, TargetReturn
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import EGreedyModule
 
+from torchrl_hdt.data.dataset import EPISODE_KEYS
 from torchrl_hdt.data.sampler import gather_windows
 from torchrl_hdt.envs.suite import Suite
 
-__all__ = ["EpsilonGreedy", "make_rollout_env", "make_collector", "OnlineEpisodeBuffer",
-           "EPISODE_KEYS"]
+__all__ = ["EpsilonGreedy", "make_rollout_env", "episode_returns", "make_collector", "OnlineEpisodeBuffer",
+           "ONLINE_KEYS", "RETURN_KEY"]
 
-#: what an online episode keeps (everything the DT and the success bookkeeping read)
-EPISODE_KEYS = ("observation", "action", "return_to_go", "explored", ("next", "reward"),
-                ("next", "success"), ("next", "done"), ("next", "truncated"), ("next", "terminated"))
+#: where TorchRL's ``RewardSum`` (in :func:`make_rollout_env`) writes the return so far
+RETURN_KEY = "episode_reward"
+#: what an online episode keeps: the dataset's :data:`~torchrl_hdt.data.dataset.EPISODE_KEYS` (but the
+#: timestep, which the window sampler recomputes), the exploration flags, the return so far and the
+#: env's end flags
+ONLINE_KEYS = (*(k for k in EPISODE_KEYS if k != "timestep"), "explored", ("next", RETURN_KEY),
+               ("next", "truncated"), ("next", "terminated"))
 
 
 class EpsilonGreedy(EGreedyModule):
@@ -132,10 +138,26 @@ def make_rollout_env(suite: Suite, task, num_envs: int, target_return: float, se
         batched = suite.make_env(task, num_envs=num_envs, **env_kwargs)
     else:
         batched = (ParallelEnv if parallel else SerialEnv)(num_envs, suite.env_factory(task, **env_kwargs))
-    env = TransformedEnv(batched, TargetReturn(float(target_return), mode="reduce",
-                                               out_keys=["return_to_go"]))
+    env = TransformedEnv(batched, Compose(TargetReturn(float(target_return), mode="reduce", out_keys=["return_to_go"]),
+                                          RewardSum(in_keys=["reward"], out_keys=[RETURN_KEY])))
     env.set_seed(seed)
     return env
+
+
+def episode_returns(episodes: TensorDictBase) -> torch.Tensor:
+    """The return of every whole episode of ``episodes [*E, T]``: the last step's
+    ``("next", "episode_reward")``, summed by TorchRL's ``RewardSum`` in :func:`make_rollout_env`.
+
+    Examples:
+        >>> td = TensorDict({("next", RETURN_KEY): torch.tensor([[[1.0], [3.0]], [[0.0], [2.5]]])}, [2, 2])
+        >>> episode_returns(td).tolist()
+        [3.0, 2.5]
+    """
+    total = episodes.get(("next", RETURN_KEY), None)
+    if total is None:
+        raise ValueError(f"episodes carry no ('next', {RETURN_KEY!r}): roll them out in an env with TorchRL's "
+                         f"RewardSum (make_rollout_env); keys: {list(episodes.keys(True))}")
+    return total[..., -1, 0]
 
 
 def make_collector(env, policy, episode_length: int) -> Collector:
@@ -185,7 +207,7 @@ class OnlineEpisodeBuffer:
         """Stores whole episodes ``[E, T]`` (relabeling their ``return_to_go``)."""
         if episodes.batch_dims != 2 or episodes.shape[1] != self.episode_length:
             raise ValueError(f"expected whole episodes [E, {self.episode_length}], got {tuple(episodes.shape)}")
-        keep = [k for k in EPISODE_KEYS if k in episodes.keys(include_nested=True)]
+        keep = [k for k in ONLINE_KEYS if k in episodes.keys(include_nested=True)]
         self.buffer.extend(episodes.select(*keep).to_tensordict())
 
     @property

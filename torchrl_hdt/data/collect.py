@@ -59,7 +59,7 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -67,11 +67,13 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from torchrl_hdt.data.dataset import (FORMAT_VERSION, PARTS, ExpertDataset, compute_stats,
-                                      episode_layout, part_bytes, read_json, write_json, write_task)
+                                      episode_layout, part_bytes, write_task)
+from torchrl_hdt.envs.noisy import NoisyPolicy
 from torchrl_hdt.envs.suite import Suite, Task, get_suite, seed_episodes
+from torchrl_hdt.io import read_json, remove_stale, write_json, write_text
 from torchrl_hdt.lock import LOCK_FILE, lock_directory
 
-__all__ = ["collect", "episode_seeds", "NoisyPolicy", "main"]
+__all__ = ["collect", "episode_seeds", "main"]
 
 _OWN_ENTRIES = ("meta.json", "stats.json", "report.md", "report.json", *PARTS)
 
@@ -87,44 +89,6 @@ def episode_seeds(seed: int, task_id: int, part: str, index: int) -> tuple[int, 
     """
     state = np.random.SeedSequence([seed, task_id, PARTS.index(part), index]).generate_state(2)
     return int(state[0] >> 1), int(state[1] >> 1)
-
-
-class NoisyPolicy:
-    """Wraps an expert: ``action = clip(expert(td)["action"] + noise * N(0, 1), -1, 1)``.
-
-    Written by hand rather than TorchRL's ``AdditiveGaussianModule`` because the noise must come from
-    per-episode seeded generators (reproducible, worker-independent) and needs no annealing.
-
-    Args:
-        expert: callable writing ``"action"`` into the tensordict it is given.
-        noise: standard deviation of the Gaussian action noise (0: the expert itself).
-        seed: seed of the noise generator; a list of seeds for a batch of envs (one generator each).
-
-    Examples:
-        >>> from tensordict import TensorDict
-        >>> policy = NoisyPolicy(lambda td: td.set("action", torch.zeros(2)), noise=10.0, seed=0)
-        >>> policy(TensorDict())["action"].abs().tolist()
-        [1.0, 1.0]
-        >>> batched = NoisyPolicy(lambda td: td.set("action", torch.zeros(3, 2)), noise=0.1, seed=[0, 1, 0])
-        >>> a = batched(TensorDict(batch_size=[3]))["action"]
-        >>> bool((a[0] == a[2]).all()), bool((a[0] == a[1]).all())
-        (True, False)
-    """
-
-    def __init__(self, expert: Callable, noise: float, seed: int | Sequence[int]):
-        self.expert, self.noise = expert, noise
-        seeds = [seed] if isinstance(seed, int) else list(seed)
-        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
-
-    def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        td = self.expert(td)
-        if self.noise > 0:
-            action = td.get("action")
-            per_env = action.shape[-1:]
-            eps = torch.stack([torch.randn(per_env, generator=g, dtype=action.dtype)
-                               for g in self.generators]).reshape(action.shape)
-            td.set("action", (action + self.noise * eps).clamp(-1.0, 1.0))
-        return td
 
 
 # ----------------------------------------------------------------------------------- the workers
@@ -265,8 +229,7 @@ def _prepare(root: Path, meta: dict, overwrite: bool) -> None:
                          "another --out")
     root.mkdir(parents=True, exist_ok=True)
     for part in PARTS:
-        for stale in (root / part).glob(".*.tmp-*"):
-            shutil.rmtree(stale)
+        remove_stale(root / part)
     write_json(meta_path, meta)
 
 
@@ -403,9 +366,7 @@ def write_report(dataset: ExpertDataset, suite: Suite) -> dict:
     lines += [f"| {r['task_id']} | {r['task']} | {r['split']} | {fmt(r, 'demos_success')} | "
               f"{fmt(r, 'demos_return')} | {fmt(r, 'episodes_success')} | {fmt(r, 'episodes_return')} |"
               for r in rows]
-    tmp = dataset.root / ".report.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(dataset.root / "report.md")
+    write_text(dataset.root / "report.md", "\n".join(lines) + "\n")
     return out
 
 

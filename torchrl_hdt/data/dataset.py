@@ -31,7 +31,7 @@ Each key of a task part is one raw C-order array file, ``<key>.memmap`` (``next/
 for a nested key), and ``manifest.json`` records every file's shape, dtype, size in bytes and
 BLAKE2b hash. A part is written into a hidden temporary sibling and renamed into place only once
 complete, manifest included (:func:`write_task`), and the JSON files are replaced atomically
-(:func:`write_json`), so a directory that exists is a complete part: an interrupted collection
+(:func:`torchrl_hdt.io.write_json`), so a directory that exists is a complete part: an interrupted collection
 never leaves a half-written task that looks complete.
 
 Loading checks every file's size against its recorded shape before mapping it, and maps it
@@ -44,6 +44,7 @@ file is an error naming the task and the command that recollects it, never zeros
 Examples:
     >>> import tempfile, torch
     >>> from tensordict import TensorDict
+    >>> from torchrl_hdt.io import write_json
     >>> root = tempfile.mkdtemp()
     >>> T = 4
     >>> write_json(f"{root}/meta.json", {
@@ -74,19 +75,18 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import shlex
-import shutil
-import uuid
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torchrl.objectives.value.functional import reward2go
 
 from torchrl_hdt.envs.suite import Task
+from torchrl_hdt.io import atomic_path, read_json, write_json
 
 __all__ = ["EPISODE_KEYS", "OBS_SCALE_MIN", "PARTS", "ExpertDataset", "episode_layout", "return_to_go",
-           "part_bytes", "write_task", "write_json", "read_json", "compute_stats", "collect_command"]
+           "part_bytes", "write_task", "compute_stats", "collect_command"]
 
 log = logging.getLogger("torchrl_hdt")
 
@@ -144,7 +144,9 @@ def _file_digest(path: Path) -> str:
 
 
 def return_to_go(reward: torch.Tensor) -> torch.Tensor:
-    """Undiscounted returns-to-go along the time dim ``-2``: ``rtg_t = sum_{i >= t} r_i``.
+    """Undiscounted returns-to-go along the time dim ``-2``: ``rtg_t = sum_{i >= t} r_i``, by
+    TorchRL's :func:`~torchrl.objectives.value.functional.reward2go` (``gamma=1``, each episode
+    done at its last step).
 
     Summed in float64 (exact for long episodes of dense rewards), returned in ``reward``'s dtype.
 
@@ -155,8 +157,9 @@ def return_to_go(reward: torch.Tensor) -> torch.Tensor:
         >>> return_to_go(torch.tensor([[1.0], [2.0], [3.0]]))[:, 0]
         tensor([6., 5., 3.])
     """
-    rtg = reward.double().flip(-2).cumsum(-2).flip(-2)
-    return rtg.to(reward.dtype)
+    done = torch.zeros(reward.shape, dtype=torch.bool, device=reward.device)
+    done[..., -1, :] = True
+    return reward2go(reward.double(), done, gamma=1.0, time_dim=-2).to(reward.dtype)
 
 
 def episode_layout(rollouts: TensorDictBase) -> TensorDict:
@@ -217,9 +220,7 @@ def write_task(root: str | Path, part: str, task_name: str, td: TensorDictBase) 
     final = Path(root) / part / task_name
     if final.exists():
         raise FileExistsError(f"{final} exists already")
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.parent / f".{task_name}.tmp-{uuid.uuid4().hex}"
-    try:
+    with atomic_path(final) as tmp:
         manifest = {}
         for key in EPISODE_KEYS:
             array = td.get(key).contiguous().numpy()
@@ -231,38 +232,6 @@ def write_task(root: str | Path, part: str, task_name: str, td: TensorDictBase) 
             manifest[_file(key)] = {"shape": list(array.shape), "dtype": str(array.dtype),
                                     "bytes": array.nbytes, "blake2b": _digest(array.data)}
         (tmp / MANIFEST).write_text(json.dumps({"format_version": FORMAT_VERSION, "files": manifest}, indent=1))
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def write_json(path: str | Path, obj: dict) -> None:
-    """Writes ``obj`` as JSON atomically (temporary file + ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex}")
-    try:
-        tmp.write_text(json.dumps(obj, indent=1) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def read_json(path: str | Path, remedy: str) -> dict:
-    """Reads a JSON object written by :func:`write_json`.
-
-    Raises:
-        ValueError: if the file is not a JSON object (damaged), naming it and ``remedy``, what to do.
-    """
-    try:
-        obj = json.loads(Path(path).read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path} is damaged (not valid JSON: {e}); {remedy}") from None
-    if not isinstance(obj, dict):
-        raise ValueError(f"{path} is damaged (not a JSON object); {remedy}")
-    return obj
 
 
 def collect_command(meta: dict, out: str | Path) -> str:

@@ -21,41 +21,21 @@ import argparse
 import ast
 import functools
 import multiprocessing
-from typing import Callable, Sequence
+from typing import Sequence
 
 import torch
-from tensordict import TensorDictBase
 
+from torchrl_hdt.envs.noisy import NoisyPolicy
 from torchrl_hdt.envs.suite import Suite, Task, get_suite
 
-__all__ = ["expert_report", "noisy_policy", "report_markdown"]
-
-
-def noisy_policy(policy: Callable, std: float, generator: torch.Generator | None = None) -> Callable:
-    """Wraps a TensorDict policy: adds Gaussian noise of std ``std`` to ``"action"``, clips to [-1, 1].
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> policy = noisy_policy(lambda td: td.set("action", torch.zeros(4)), std=10.0)
-        >>> policy(TensorDict())["action"].abs().max() <= 1
-        tensor(True)
-    """
-
-    def act(tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict = policy(tensordict)
-        action = tensordict.get("action")
-        noise = torch.randn(action.shape, generator=generator, dtype=action.dtype) * std
-        return tensordict.set("action", (action + noise.to(action.device)).clamp(-1.0, 1.0))
-
-    return act
+__all__ = ["expert_report", "report_markdown"]
 
 
 def _task_report(suite: Suite, task: Task, episodes: int, noise: float, seed: int) -> dict:
     env = suite.make_env(task, seed=seed)
     policy = suite.make_expert(task)
     if noise > 0:
-        policy = noisy_policy(policy, noise, torch.Generator().manual_seed(seed))
+        policy = NoisyPolicy(policy, noise, seed)
     rewards, successes = [], []
     for _ in range(episodes):
         td = env.rollout(suite.max_episode_steps, policy)

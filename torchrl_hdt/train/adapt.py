@@ -22,7 +22,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
-from torchrl_hdt.collectors.online import (EpsilonGreedy, OnlineEpisodeBuffer, make_collector,
+from torchrl_hdt.collectors.online import (EpsilonGreedy, OnlineEpisodeBuffer, episode_returns, make_collector,
                                            make_rollout_env)
 from torchrl_hdt.data.sampler import demo_batch
 from torchrl_hdt.device import module_device
@@ -215,11 +215,11 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         data = collector.rollout()
         ok = episode_success(suite, data)  # bookkeeping
         buffer.extend(data)
-        returns = data["next", "reward"].sum((-2, -1))
+        returns = episode_returns(data)
         greedy = returns[:n_greedy].mean().item() if n_greedy else None
         stored = buffer.episodes if needs_success else buffer.episodes.exclude(("next", "success"))
         stored_success = episode_success(suite, stored) if needs_success else None
-        selected = select_episodes(cfg.lfo_train_on, stored["next", "reward"].sum((-2, -1)), greedy,
+        selected = select_episodes(cfg.lfo_train_on, episode_returns(stored), greedy,
                                    stored_success, cfg.lfo_top_fraction)
         targets = imitation_mask(stored["explored"], cfg.imitate_exploration, selected, stored_success)
         updates = cfg.lfo_updates_per_iteration if selected.any() else 0

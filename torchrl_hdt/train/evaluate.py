@@ -11,7 +11,7 @@ from typing import Sequence
 
 import torch
 
-from torchrl_hdt.collectors.online import make_rollout_env
+from torchrl_hdt.collectors.online import episode_returns, make_rollout_env
 from torchrl_hdt.envs.suite import Suite, seed_episodes
 from torchrl_hdt.modules import RolloutContext
 
@@ -61,12 +61,13 @@ def evaluate(suite: Suite, task, actor, target_return: float, episodes: int = 10
 
 @torch.no_grad()
 def greedy_episodes(suite: Suite, env, policy) -> dict:
-    """One whole episode of every env of ``env`` under ``policy`` (any env policy), scored by the
-    suite's success criterion: what :func:`evaluate` returns."""
+    """One whole episode of every env of ``env`` (from :func:`make_rollout_env`: its ``RewardSum``
+    gives the returns) under ``policy`` (any env policy), scored by the suite's success criterion:
+    what :func:`evaluate` returns."""
     td = env.rollout(suite.max_episode_steps, policy, break_when_any_done=False)
     reward, success = td["next", "reward"], td.get(("next", "success"), None)
     ok = suite.episode_success(reward, success)
-    returns = reward.sum((-2, -1))
+    returns = episode_returns(td)
     return {"success_rate": ok.float().mean().item(), "mean_return": returns.mean().item(),
             "success": ok.tolist(), "return": returns.tolist()}
 
