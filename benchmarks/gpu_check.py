@@ -13,7 +13,7 @@ hundred updates of real ML45 pre-training; meant to take under 8 minutes (not ye
    the bf16 matmul rate (target >= 0.40).
 3. Real pre-training: ML45 expert data (``--episodes`` per training task, collected with
    ``--workers`` processes), the ``paper`` preset's model and settings, ``--updates`` updates
-   through :func:`torchrl_hdt.train.pretrain.pretrain_dt` on the GPU; the measured updates/s gives
+   through :func:`torchrl_hdt.train.offline.pretrain_dt` on the GPU; the measured updates/s gives
    the paper's 40,000 updates' time.
 """
 from __future__ import annotations
@@ -85,7 +85,7 @@ def pretraining(device: torch.device, episodes: int, updates: int, workers: int,
     from torchrl_hdt.presets import build_model, get_preset
     from torchrl_hdt.train import get_pipeline_preset
     from torchrl_hdt.train.offline import set_normalization
-    from torchrl_hdt.train.pretrain import pretrain_dt
+    from torchrl_hdt.train.offline import pretrain_dt
 
     suite, model = ("pointmaze", "hdt-small") if smoke else ("metaworld-ml45", "hdt")
     per_iteration = 1 if smoke else 10

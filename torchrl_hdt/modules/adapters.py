@@ -27,11 +27,16 @@ from torch import nn
 from torch.nn import functional as F
 
 __all__ = [
+    "ADAPTER_KINDS",
+    "MODULATION",
+    "WEIGHT_DIMS",
     "Adapter",
     "IA3",
     "adapter_delta",
-    "adapter_shapes",
-    "ia3_shapes",
+    "apply_adapter",
+    "apply_ia3_ff",
+    "apply_ia3_kv",
+    "weight_shapes",
     "inject_adapters",
     "adapter_parameters",
     "adapter_modules",
@@ -41,16 +46,30 @@ __all__ = [
 ADAPTER_KINDS = ("adapter", "ia3")
 
 
-def adapter_shapes(hidden_dim: int, bottleneck: int) -> dict[str, tuple[int, ...]]:
-    """Per-layer shapes of the adapter weights ``down [d_x, d_h]``, ``up [d_h, d_x]``,
-    ``gamma [d_x]``, ``beta [d_x]``."""
-    return {"down": (hidden_dim, bottleneck), "up": (bottleneck, hidden_dim),
-            "gamma": (hidden_dim,), "beta": (hidden_dim,)}
+def weight_shapes(kind: str, hidden_dim: int, bottleneck: int = 16) -> dict[str, tuple[int, ...]]:
+    """The one definition of the per-layer weights of each kind, by name, in their order: the
+    adapter's ``down [d_x, d_h]``, ``up [d_h, d_x]``, ``gamma [d_x]``, ``beta [d_x]``; IA3's
+    ``l_k``, ``l_v``, ``l_ff`` (all ``[d_x]``). The modules, the hypernetwork's heads and the
+    backbone's per-sample weights all follow it.
+
+    Examples:
+        >>> weight_shapes("adapter", 64, 8)
+        {'down': (64, 8), 'up': (8, 64), 'gamma': (64,), 'beta': (64,)}
+        >>> list(weight_shapes("ia3", 64))
+        ['l_k', 'l_v', 'l_ff']
+    """
+    if kind == "adapter":
+        return {"down": (hidden_dim, bottleneck), "up": (bottleneck, hidden_dim),
+                "gamma": (hidden_dim,), "beta": (hidden_dim,)}
+    if kind == "ia3":
+        return {"l_k": (hidden_dim,), "l_v": (hidden_dim,), "l_ff": (hidden_dim,)}
+    raise ValueError(f"kind must be one of {ADAPTER_KINDS}, got {kind!r}")
 
 
-def ia3_shapes(hidden_dim: int) -> dict[str, tuple[int, ...]]:
-    """Per-layer shapes of the IA3 scales ``l_k``, ``l_v``, ``l_ff`` (all ``[d_x]``)."""
-    return {"l_k": (hidden_dim,), "l_v": (hidden_dim,), "l_ff": (hidden_dim,)}
+#: the number of dims of every weight of one layer, by name
+WEIGHT_DIMS = {name: len(shape) for kind in ADAPTER_KINDS for name, shape in weight_shapes(kind, 1, 1).items()}
+#: the weights that modulate (FiLM's γ, β and IA3's scales; the adapter's projections do not)
+MODULATION = ("gamma", "beta", "l_k", "l_v", "l_ff")
 
 
 def _per_sample(w: torch.Tensor, x: torch.Tensor, n_dims: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -83,6 +102,21 @@ def adapter_delta(y: torch.Tensor, down: torch.Tensor, up: torch.Tensor, gamma: 
     return (h * gamma + beta).reshape(y.shape)
 
 
+def apply_adapter(y: torch.Tensor, adapter: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    """``y + Adapter(y)`` with the weights of :func:`weight_shapes` ``("adapter")`` by name."""
+    return y + adapter_delta(y, **{name: adapter[name] for name in weight_shapes("adapter", 1, 1)})
+
+
+def apply_ia3_kv(k: torch.Tensor, v: torch.Tensor, ia3: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """IA3's rescaled attention keys and values (``l_k``, ``l_v``)."""
+    return ia3_scale(k, ia3["l_k"]), ia3_scale(v, ia3["l_v"])
+
+
+def apply_ia3_ff(y: torch.Tensor, ia3: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    """IA3's rescaled MLP output (``l_ff``)."""
+    return ia3_scale(y, ia3["l_ff"])
+
+
 def ia3_scale(x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     """Position-agnostic rescaling of ``x [N, T, d]`` by ``scale [d]`` or ``[N', d]``."""
     scale, xx = _per_sample(scale, x, 1)
@@ -91,7 +125,28 @@ def ia3_scale(x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     return (xx * scale).reshape(x.shape)
 
 
-class Adapter(nn.Module):
+class _LayerWeights(nn.Module):
+    """The trainable weights of one block, one parameter per name of :func:`weight_shapes`."""
+
+    kind: str
+
+    def __init__(self, hidden_dim: int, bottleneck: int = 16):
+        super().__init__()
+        self.hidden_dim, self.bottleneck = hidden_dim, bottleneck
+        for name, shape in weight_shapes(self.kind, hidden_dim, bottleneck).items():
+            self.register_parameter(name, nn.Parameter(torch.empty(shape)))
+
+    @torch.no_grad()
+    def load_weights(self, weights: Mapping[str, torch.Tensor]) -> None:
+        """Copies generated weights (every name of :func:`weight_shapes`, one layer, no batch)."""
+        for name in weight_shapes(self.kind, 1, 1):
+            getattr(self, name).copy_(weights[name])
+
+    def as_mapping(self) -> dict[str, torch.Tensor]:
+        return {name: getattr(self, name) for name in weight_shapes(self.kind, 1, 1)}
+
+
+class Adapter(_LayerWeights):
     """The HDT bottleneck adapter with FiLM, with its own trainable weights.
 
     Args:
@@ -110,13 +165,10 @@ class Adapter(nn.Module):
         1152
     """
 
+    kind = "adapter"
+
     def __init__(self, hidden_dim: int, bottleneck: int, init: str = "zeros"):
-        super().__init__()
-        self.hidden_dim, self.bottleneck = hidden_dim, bottleneck
-        self.down = nn.Parameter(torch.empty(hidden_dim, bottleneck))
-        self.up = nn.Parameter(torch.empty(bottleneck, hidden_dim))
-        self.gamma = nn.Parameter(torch.empty(hidden_dim))
-        self.beta = nn.Parameter(torch.empty(hidden_dim))
+        super().__init__(hidden_dim, bottleneck)
         self.reset_parameters(init)
 
     @torch.no_grad()
@@ -132,17 +184,11 @@ class Adapter(nn.Module):
             nn.init.normal_(self.gamma, std=0.1)
             nn.init.normal_(self.beta, std=0.01)
 
-    @torch.no_grad()
-    def load_weights(self, weights: Mapping[str, torch.Tensor]) -> None:
-        """Copies generated weights (``down``, ``up``, ``gamma``, ``beta`` of one layer, no batch)."""
-        for name in ("down", "up", "gamma", "beta"):
-            getattr(self, name).copy_(weights[name])
-
     def forward(self, y: torch.Tensor) -> torch.Tensor:
-        return adapter_delta(y, self.down, self.up, self.gamma, self.beta)
+        return adapter_delta(y, **self.as_mapping())
 
 
-class IA3(nn.Module):
+class IA3(_LayerWeights):
     """IA3 scales of one block (``l_k``, ``l_v``, ``l_ff``), initialised to ones.
 
     Examples:
@@ -151,30 +197,20 @@ class IA3(nn.Module):
         192
     """
 
+    kind = "ia3"
+
     def __init__(self, hidden_dim: int, init: str = "ones"):
-        super().__init__()
-        self.hidden_dim = hidden_dim
-        self.l_k = nn.Parameter(torch.ones(hidden_dim))
-        self.l_v = nn.Parameter(torch.ones(hidden_dim))
-        self.l_ff = nn.Parameter(torch.ones(hidden_dim))
+        super().__init__(hidden_dim)
         self.reset_parameters(init)
 
     @torch.no_grad()
     def reset_parameters(self, init: str = "ones") -> None:
         if init not in ("ones", "random"):
             raise ValueError(f"init must be 'ones' or 'random', got {init!r}")
-        for p in (self.l_k, self.l_v, self.l_ff):
+        for p in self.parameters():
             p.fill_(1.0)
             if init == "random":
                 p.add_(torch.randn_like(p) * 0.1)
-
-    @torch.no_grad()
-    def load_weights(self, weights: Mapping[str, torch.Tensor]) -> None:
-        for name in ("l_k", "l_v", "l_ff"):
-            getattr(self, name).copy_(weights[name])
-
-    def as_mapping(self) -> dict[str, torch.Tensor]:
-        return {"l_k": self.l_k, "l_v": self.l_v, "l_ff": self.l_ff}
 
 
 def inject_adapters(backbone: nn.Module, kind: str = "adapter", bottleneck: int = 16,

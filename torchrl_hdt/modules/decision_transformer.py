@@ -41,10 +41,10 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from torchrl_hdt.modules.adapters import adapter_delta, ia3_scale
+from torchrl_hdt.modules.adapters import WEIGHT_DIMS, apply_adapter, apply_ia3_ff, apply_ia3_kv
 from torchrl_hdt.modules.normalization import StateNormalizer
 
-__all__ = ["DecisionTransformer", "DecisionTransformerBlock", "attention", "dropout",
+__all__ = ["DecisionTransformer", "DecisionTransformerBlock", "dropout",
            "predict_last_step"]
 
 
@@ -97,7 +97,7 @@ class DecisionTransformerBlock(nn.Module):
         if ia3 is not None:
             first = 0 if queries is not None else d
             k, v = qkv[..., first:first + d], qkv[..., first + d:]
-            qkv = torch.cat([qkv[..., :first], ia3_scale(k, ia3["l_k"]), ia3_scale(v, ia3["l_v"])], -1)
+            qkv = torch.cat([qkv[..., :first], *apply_ia3_kv(k, v, ia3)], -1)
         if queries is None:
             q3, k3, v3 = _split_heads(qkv, 3, self.n_heads)
         else:
@@ -108,10 +108,10 @@ class DecisionTransformerBlock(nn.Module):
         y = _linear(_gelu(_linear(_layer_norm(self.ln2, x), self.fc.weight, self.fc.bias)),
                     self.fc_out.weight, self.fc_out.bias)
         if ia3 is not None:
-            y = ia3_scale(y, ia3["l_ff"])
+            y = apply_ia3_ff(y, ia3)
         y = dropout(y, p)
         if adapter is not None:
-            y = y + adapter_delta(y, adapter["down"], adapter["up"], adapter["gamma"], adapter["beta"])
+            y = apply_adapter(y, adapter)
         elif self.adapter is not None:
             y = y + self.adapter(y)
         return x + y
@@ -358,20 +358,6 @@ def _attend(q3: torch.Tensor, k3: torch.Tensor, v3: torch.Tensor, bias: torch.Te
     return F.scaled_dot_product_attention(q3, k3, v3, attn_mask=mask, is_causal=bias is None)
 
 
-def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, n_heads: int,
-              attn_mask: torch.Tensor | None = None, dropout_p: float = 0.0,
-              queries: slice | None = None) -> torch.Tensor:
-    """Multi-head attention of ``q [N, Tq, d]`` over ``k, v [N, T, d]``, returns ``[N, Tq, d]``.
-
-    ``attn_mask``: ``None`` (causal, ``Tq == T``), a boolean ``[N, 1, T, T]`` mask (True: attend) or
-    an additive bias ``[N * n_heads | 1, T, T]``; ``queries``: the rows of the mask the queries
-    are (``None``: all). See :func:`_attend` for the kernels.
-    """
-    (q3,), (k3,), (v3,) = (_split_heads(z, 1, n_heads) for z in (q, k, v))
-    return _merge_heads(_attend(q3, k3, v3, _query_rows(attn_mask, queries, k.shape[1], q3),
-                                dropout_p), q.shape[0])
-
-
 @torch.library.custom_op("torchrl_hdt::gelu", mutates_args=())
 def _gelu_op(x: torch.Tensor) -> torch.Tensor:
     """ATen's exact GELU as an opaque op: under ``torch.compile`` on CPU, inductor's own erf-based
@@ -447,16 +433,13 @@ def _layer(weights: Mapping[str, torch.Tensor] | None, layer: int,
         return None
     out = {}
     for name, w in weights.items():
-        n_batch = w.dim() - _WEIGHT_DIMS[name] - 1
+        n_batch = w.dim() - WEIGHT_DIMS[name] - 1
         if tuple(w.shape[:n_batch]) != tuple(batch[:n_batch]):
             raise ValueError(f"generated weight {name!r} has batch {tuple(w.shape[:n_batch])}, "
                              f"which is not a prefix of the input batch {tuple(batch)}")
         out[name] = w.select(n_batch, layer).reshape(-1, *w.shape[n_batch + 1:]) if n_batch \
             else w[layer]
     return out
-
-
-_WEIGHT_DIMS = {"down": 2, "up": 2, "gamma": 1, "beta": 1, "l_k": 1, "l_v": 1, "l_ff": 1}
 
 
 def _init_weights(module: nn.Module) -> None:

@@ -30,7 +30,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from torchrl_hdt.modules.adapters import adapter_shapes, ia3_shapes
+from torchrl_hdt.modules.adapters import MODULATION, weight_shapes
 from torchrl_hdt.modules.normalization import StateNormalizer
 
 __all__ = ["HyperNetwork"]
@@ -71,12 +71,8 @@ class HyperNetwork(nn.Module):
                  kind: str = "adapter", embed_dim: int = 128, z_dim: int = 128,
                  kernel_size: int = 3, max_timestep: int = 1000):
         super().__init__()
-        if kind == "adapter":
-            shapes, self._offset = adapter_shapes(hidden_dim, bottleneck), 0.0
-        elif kind == "ia3":
-            shapes, self._offset = ia3_shapes(hidden_dim), 1.0
-        else:
-            raise ValueError(f"kind must be 'adapter' or 'ia3', got {kind!r}")
+        shapes = weight_shapes(kind, hidden_dim, bottleneck)  # checks the kind
+        self._offset = 1.0 if kind == "ia3" else 0.0  # IA3 scales are generated around 1
         self.kind, self.obs_dim, self.n_layers, self.max_timestep = kind, obs_dim, n_layers, max_timestep
         self.shapes = shapes
         self.out_names = tuple(shapes)
@@ -88,7 +84,7 @@ class HyperNetwork(nn.Module):
         self.conv1 = nn.Conv1d(2 * embed_dim, z_dim, kernel_size, padding=pad)
         self.conv2 = nn.Conv1d(z_dim, z_dim, kernel_size, padding=pad)
         self.heads = nn.ModuleDict({name: nn.Linear(z_dim, _numel(s)) for name, s in shapes.items()})
-        for name in ("gamma", "beta", "l_k", "l_v", "l_ff"):
+        for name in MODULATION:
             if name in self.heads:  # generated FiLM / IA3 weights start near their identity
                 self.heads[name].weight.data.mul_(0.1)
                 self.heads[name].bias.data.zero_()

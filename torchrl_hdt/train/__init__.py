@@ -2,8 +2,6 @@
 from torchrl_hdt.train.adapt import Adaptation, demo_without_actions, meta_il, meta_lfo, prepare_adaptation
 from torchrl_hdt.train.config import PIPELINE_PRESETS, PipelineConfig, get_pipeline_preset
 from torchrl_hdt.train.evaluate import data_efficiency, evaluate, first_success
-from torchrl_hdt.train.hypernet import train_hypernetwork
 from torchrl_hdt.train.learner import Learner
-from torchrl_hdt.train.offline import fit_offline, set_normalization
-from torchrl_hdt.train.pretrain import pretrain_dt
-from torchrl_hdt.train.stage import GeneratorState, Stage, atomic_save
+from torchrl_hdt.train.offline import fit_offline, pretrain_dt, set_normalization, train_hypernetwork
+from torchrl_hdt.train.stage import GeneratorState, Stage

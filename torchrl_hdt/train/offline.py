@@ -1,4 +1,5 @@
-"""The offline loop shared by DT pre-training (Algorithm 3) and hypernetwork training (Algorithm 1):
+"""The offline stages: DT pre-training (Algorithm 3, :func:`pretrain_dt`) and hypernetwork
+training (Algorithm 1, :func:`train_hypernetwork`), one loop (:func:`fit_offline`):
 ``updates_per_iteration`` updates per iteration on :class:`~torchrl_hdt.data.MultiTaskSampler`
 batches, run by the resumable :class:`~torchrl_hdt.train.stage.Stage`; data-parallel under
 ``torchrun`` (:mod:`torchrl_hdt.train.distributed`)."""
@@ -9,16 +10,19 @@ from typing import Iterable
 
 import torch
 from tensordict.nn import TensorDictModuleBase
+from torch import nn
 
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.data.sampler import MultiTaskSampler
+from torchrl_hdt.modules import make_dt_actor, make_hdt_actor, make_pdt_actor
+from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.objectives import make_dt_loss
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import barrier, broadcast_module, world
 from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.stage import GeneratorState, Stage
 
-__all__ = ["fit_offline", "set_normalization"]
+__all__ = ["fit_offline", "pretrain_dt", "set_normalization", "train_hypernetwork"]
 
 
 def set_normalization(dataset: ExpertDataset, *modules: torch.nn.Module, stats: dict | None = None) -> None:
@@ -66,3 +70,30 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     result = stage.run(state, step)
     barrier()  # the final checkpoint is written before any rank goes on
     return result
+
+
+def pretrain_dt(spec: HDTSpec, backbone: nn.Module, dataset: ExpertDataset, cfg: PipelineConfig,
+                directory: str | Path, seed: int = 0, logger=None, progress: bool = True,
+                tasks: list | None = None) -> dict:
+    """Algorithm 3, multi-task DT pre-training: every parameter of ``backbone`` learns, on M windows
+    of every training task per update.
+
+    With ``spec.finetune == "prompt"`` (PDT) the batch's demonstration (without actions) is the
+    prompt. Resumable: the stage's checkpoint is ``<directory>/pretrain.pt``.
+    """
+    actor = make_pdt_actor(backbone) if spec.finetune == "prompt" else make_dt_actor(backbone)
+    return fit_offline("pretrain", actor, [backbone], dataset, cfg, cfg.pretrain_iterations,
+                       directory, seed, logger, progress, tasks)
+
+
+def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: ExpertDataset,
+                       cfg: PipelineConfig, directory: str | Path, seed: int = 0, logger=None,
+                       progress: bool = True, tasks: list | None = None) -> dict:
+    """Algorithm 1, hypernetwork training with the pre-trained DT frozen: only the hypernetwork
+    learns, every window's adapters generated from a demonstration of its task (without actions),
+    per sample. The DT's weights get no gradient and stay bit-identical. Resumable: the stage's
+    checkpoint is ``<directory>/hypernet.pt``.
+    """
+    actor = make_hdt_actor(backbone, hypernet)
+    return fit_offline("hypernet", actor, [hypernet], dataset, cfg, cfg.hypernet_iterations,
+                       directory, seed, logger, progress, tasks)

@@ -16,16 +16,15 @@ from typing import Any, Callable
 from torch import nn
 
 from torchrl_hdt.data.collect import collect
-from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, read_json, write_json
+from torchrl_hdt.data.dataset import ExpertDataset, compute_stats
+from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.device import resolve_device
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.presets import build_model, get_preset
 from torchrl_hdt.train.config import PipelineConfig, get_pipeline_preset
 from torchrl_hdt.train.distributed import barrier, init_distributed, is_main, local_device
-from torchrl_hdt.train.hypernet import train_hypernetwork
-from torchrl_hdt.train.offline import set_normalization
-from torchrl_hdt.train.pretrain import pretrain_dt
+from torchrl_hdt.train.offline import pretrain_dt, set_normalization, train_hypernetwork
 from torchrl_hdt.train.protocol import settings_key, task_splits
 
 __all__ = ["arg", "parse_args", "PipelineArgs", "pipeline_config", "suite_kwargs", "Offline",
