@@ -25,5 +25,4 @@ setup(
         "bench": ["transformers>=4.40,<6"],
         "hydra": ["hydra-core>=1.3", "omegaconf>=2.3"],
     },
-    entry_points={"console_scripts": []},
 )

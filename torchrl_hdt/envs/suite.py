@@ -164,7 +164,7 @@ def wrap_gym(make_gym_env: Callable[[], gym.Env], max_episode_steps: int, num_en
 
     Args:
         make_gym_env: zero-argument factory of one gymnasium env (already truncating at
-            ``max_episode_steps`` and casting its info values, see DESIGN.md).
+            ``max_episode_steps`` and casting its info values, see docs/design.md).
         max_episode_steps: episode length.
         num_envs: ``None`` for one env (batch ``[]``), else a ``SyncVectorEnv`` of that many
             (batch ``[num_envs]``, autoreset disabled: TorchRL resets the whole batch).

@@ -31,7 +31,7 @@ __all__ = ["ActorKeys", "HyperNetworkModule", "make_dt_actor", "make_hdt_actor",
 
 @dataclass(frozen=True)
 class ActorKeys:
-    """Tensordict keys of the actors (see DESIGN.md's key table); ``ActorKeys().set(...)`` returns a
+    """Tensordict keys of the actors (see the key table of docs/design.md); ``ActorKeys().set(...)`` returns a
     copy with some keys changed, like TorchRL's ``set_keys``."""
 
     observation: str = "observation"
