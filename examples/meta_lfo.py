@@ -26,7 +26,7 @@ from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.pipeline import (PipelineArgs, adaptation_tasks, arg, parse_args, pipeline_config,
                                         run_main, run_offline, suite_kwargs)
-from torchrl_hdt.train.report import print_table, save_plot, save_results, task_rows
+from torchrl_hdt.train.results import print_table, save_plot, save_results, task_rows
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 
 

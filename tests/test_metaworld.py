@@ -12,7 +12,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import SerialEnv
 
 from torchrl_hdt.envs.metaworld import MetaWorldSuite, _load_benchmark
-from torchrl_hdt.envs.report import expert_report
+from torchrl_hdt.envs.expert_quality import expert_quality
 from torchrl_hdt.envs.suite import get_suite, seed_episodes
 
 ML45_TEST = ["bin-picking-v3", "box-close-v3", "hand-insert-v3", "door-lock-v3", "door-unlock-v3"]
@@ -166,10 +166,10 @@ def test_suite_pickles(suite):
     assert factory().rollout(3).shape == (3,)
 
 
-def test_expert_report():
+def test_expert_quality():
     suite = get_suite("metaworld-ml45", max_episode_steps=100)
-    clean = expert_report(suite, episodes=2, tasks=["reach-v3"])["reach-v3"]
-    noisy = expert_report(suite, episodes=2, noise=0.5, tasks=["reach-v3"])["reach-v3"]
+    clean = expert_quality(suite, episodes=2, tasks=["reach-v3"])["reach-v3"]
+    noisy = expert_quality(suite, episodes=2, noise=0.5, tasks=["reach-v3"])["reach-v3"]
     assert clean["split"] == "train" and clean["success_rate"] == 1.0
     assert clean["mean_return"] > 300 and clean["mean_success_steps"] > 5
     assert noisy["mean_return"] != clean["mean_return"]

@@ -1,5 +1,5 @@
 """The noisy expert: a scripted expert with seeded Gaussian action noise (expert collection, and
-the expert-quality check of :mod:`torchrl_hdt.envs.report`)."""
+the expert-quality check of :mod:`torchrl_hdt.envs.expert_quality`)."""
 from __future__ import annotations
 
 from typing import Callable, Sequence

@@ -5,14 +5,14 @@ Works for any :class:`~torchrl_hdt.envs.suite.Suite`: it only uses ``make_env``,
 
 Run as a script to print a markdown table (``--processes`` spreads the tasks over CPU cores)::
 
-    python -m torchrl_hdt.envs.report --suite metaworld-ml45 --episodes 5 --noise 0.0 --processes 2
+    python -m torchrl_hdt.envs.expert_quality --suite metaworld-ml45 --episodes 5 --noise 0.0 --processes 2
 
 Examples:
     >>> from torchrl_hdt.envs.suite import get_suite
-    >>> from torchrl_hdt.envs.report import expert_report
+    >>> from torchrl_hdt.envs.expert_quality import expert_quality
     >>> suite = get_suite("metaworld-ml1", task_name="reach-v3")
-    >>> report = expert_report(suite, episodes=2, tasks=["reach-v3"])
-    >>> report["reach-v3"]["success_rate"]
+    >>> quality = expert_quality(suite, episodes=2, tasks=["reach-v3"])
+    >>> quality["reach-v3"]["success_rate"]
     1.0
 """
 from __future__ import annotations
@@ -28,10 +28,10 @@ import torch
 from torchrl_hdt.envs.noisy import NoisyPolicy
 from torchrl_hdt.envs.suite import Suite, Task, get_suite
 
-__all__ = ["expert_report", "report_markdown"]
+__all__ = ["expert_quality", "quality_markdown"]
 
 
-def _task_report(suite: Suite, task: Task, episodes: int, noise: float, seed: int) -> dict:
+def _task_quality(suite: Suite, task: Task, episodes: int, noise: float, seed: int) -> dict:
     env = suite.make_env(task, seed=seed)
     policy = suite.make_expert(task)
     if noise > 0:
@@ -51,7 +51,7 @@ def _task_report(suite: Suite, task: Task, episodes: int, noise: float, seed: in
     }
 
 
-def expert_report(suite: Suite, episodes: int = 5, noise: float = 0.0, seed: int = 0,
+def expert_quality(suite: Suite, episodes: int = 5, noise: float = 0.0, seed: int = 0,
                   tasks: Sequence[int | str | Task] | None = None, processes: int = 1) -> dict:
     """Rolls out the expert of every task and scores it with the suite's criterion.
 
@@ -70,7 +70,7 @@ def expert_report(suite: Suite, episodes: int = 5, noise: float = 0.0, seed: int
         ``{task_name: {"split", "success_rate", "mean_return", "mean_success_steps"}}`` in task order.
     """
     tasks = [suite.task(t) for t in (suite.tasks if tasks is None else tasks)]
-    work = functools.partial(_task_report, suite, episodes=episodes, noise=noise, seed=seed)
+    work = functools.partial(_task_quality, suite, episodes=episodes, noise=noise, seed=seed)
     if processes > 1:
         with multiprocessing.get_context("spawn").Pool(processes) as pool:
             results = pool.map(work, tasks, chunksize=1)
@@ -79,27 +79,27 @@ def expert_report(suite: Suite, episodes: int = 5, noise: float = 0.0, seed: int
     return {t.name: r for t, r in zip(tasks, results)}
 
 
-def report_markdown(reports: dict[str, dict]) -> str:
-    """A markdown table of one or more :func:`expert_report` results, keyed by a column label.
+def quality_markdown(qualities: dict[str, dict]) -> str:
+    """A markdown table of one or more :func:`expert_quality` results, keyed by a column label.
 
     Examples:
         >>> r = {"reach-v3": {"split": "train", "success_rate": 1.0, "mean_return": 1500.0,
         ...                   "mean_success_steps": 180.0}}
-        >>> print(report_markdown({"σ=0": r}))
+        >>> print(quality_markdown({"σ=0": r}))
         | task | split | σ=0 success | σ=0 return | σ=0 success steps |
         |---|---|---|---|---|
         | reach-v3 | train | 1.00 | 1500 | 180.0 |
         | **mean** | | **1.00** | | |
     """
-    labels = list(reports)
+    labels = list(qualities)
     head = "| task | split | " + " | ".join(f"{c} success | {c} return | {c} success steps" for c in labels)
     lines = [head + " |", "|---|---|" + "---|" * (3 * len(labels))]
-    first = reports[labels[0]]
+    first = qualities[labels[0]]
     for name in first:
-        cells = [f"{reports[c][name]['success_rate']:.2f} | {reports[c][name]['mean_return']:.0f} | "
-                 f"{reports[c][name]['mean_success_steps']:.1f}" for c in labels]
+        cells = [f"{qualities[c][name]['success_rate']:.2f} | {qualities[c][name]['mean_return']:.0f} | "
+                 f"{qualities[c][name]['mean_success_steps']:.1f}" for c in labels]
         lines.append(f"| {name} | {first[name]['split']} | " + " | ".join(cells) + " |")
-    means = [sum(r["success_rate"] for r in reports[c].values()) / len(reports[c]) for c in labels]
+    means = [sum(r["success_rate"] for r in qualities[c].values()) / len(qualities[c]) for c in labels]
     lines.append("| **mean** | | " + " | ".join(f"**{m:.2f}** | |" for m in means) + " |")
     return "\n".join(lines)
 
@@ -117,9 +117,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     options = {k: ast.literal_eval(v) for k, v in (o.split("=", 1) for o in args.option)}
     suite = get_suite(args.suite, **options)
-    reports = {f"σ={s:g}": expert_report(suite, args.episodes, s, args.seed, args.tasks, args.processes)
+    qualities = {f"σ={s:g}": expert_quality(suite, args.episodes, s, args.seed, args.tasks, args.processes)
                for s in args.noise}
-    print(report_markdown(reports))
+    print(quality_markdown(qualities))
 
 
 if __name__ == "__main__":
