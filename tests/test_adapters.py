@@ -72,3 +72,21 @@ def test_bad_init():
         Adapter(8, 2, init="ones")
     with pytest.raises(ValueError):
         IA3(8, init="zeros")
+
+
+@pytest.mark.parametrize("kind", ["adapter", "ia3"])
+def test_one_definition_of_the_weights_names_and_shapes(kind):
+    from torchrl_hdt.modules import HyperNetwork
+    from torchrl_hdt.modules.adapters import WEIGHT_DIMS, weight_shapes
+
+    shapes = weight_shapes(kind, 32, 4)
+    module = Adapter(32, 4) if kind == "adapter" else IA3(32)
+    assert {n: tuple(p.shape) for n, p in module.named_parameters()} == shapes
+    assert list(module.as_mapping()) == list(shapes)
+    hyper = HyperNetwork(6, 32, 2, bottleneck=4, kind=kind, embed_dim=8, z_dim=8)
+    out = hyper(torch.randn(3, 10, 6), torch.rand(3, 10, 1), torch.arange(10).expand(3, 10))
+    assert hyper.out_names == tuple(shapes)
+    assert [tuple(o.shape) for o in out] == [(3, 2, *s) for s in shapes.values()]
+    assert all(WEIGHT_DIMS[n] == len(s) for n, s in shapes.items())
+    with pytest.raises(ValueError, match="kind must be one of"):
+        weight_shapes("lora", 32, 4)
