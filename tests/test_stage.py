@@ -199,3 +199,10 @@ def test_a_non_writer_reads_but_never_writes(tmp_path):
     out = Stage("fit", tmp_path, 4, writer=False, progress=False).run({"net": net, "opt": opt,
                                                                        "gen": GeneratorState(gen)}, lambda it: {})
     assert out["resumed_from"] == 4 and (tmp_path / ".fit.pt.tmp-1").exists()
+
+
+def test_a_checkpoint_without_part_of_the_state_is_refused_by_name(tmp_path):
+    run(tmp_path)
+    net, opt, gen = make()
+    with pytest.raises(ValueError, match=r"of stage 'fit' is damaged \(it lacks \['extra'\]\)"):
+        Stage("fit", tmp_path, 7, progress=False).run({"net": net, "extra": torch.nn.Linear(1, 1)}, lambda it: {})
