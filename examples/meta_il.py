@@ -23,7 +23,7 @@ from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.pipeline import adaptation_tasks, example_config, print_help, run_main, run_offline, suite_kwargs
-from torchrl_hdt.train.report import print_table, save_results, task_rows
+from torchrl_hdt.train.results import print_table, save_results, task_rows
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 
 CONFIGS = Path(__file__).resolve().parent / "configs"

@@ -43,7 +43,8 @@ from torchrl_hdt.baselines.simpl_networks import (POLICY_TASK_KEY, TASK_KEY, Ski
                                                   make_high_level_actor, make_high_level_qvalue,
                                                   set_observation_stats)
 from torchrl_hdt.baselines.simpl_specs import SimplSpec, get_simpl_preset
-from torchrl_hdt.data.dataset import ExpertDataset, compute_stats, read_json, write_json
+from torchrl_hdt.data.dataset import ExpertDataset, compute_stats
+from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.device import resolve_device, to_device
 from torchrl_hdt.envs.suite import Suite
 from torchrl_hdt.train.config import PipelineConfig

@@ -27,7 +27,6 @@ import functools
 import importlib.metadata
 import os
 import pickle
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -40,6 +39,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import TransformedEnv
 
 from torchrl_hdt.envs.suite import Suite, Task, register_suite, wrap_gym
+from torchrl_hdt.io import atomic_path
 
 __all__ = ["MetaWorldSuite", "MetaWorldExpert"]
 
@@ -64,11 +64,9 @@ def _load_benchmark(benchmark: str, task_name: str | None, seed: int):
             return pickle.load(f)
     args = (task_name,) if benchmark == "ML1" else ()
     bench = getattr(metaworld, benchmark)(*args, seed=seed)
-    path.parent.mkdir(parents=True, exist_ok=True)
     # write-then-rename: parallel workers may build the same benchmark at once
-    with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         pickle.dump(bench, f)
-    os.replace(f.name, path)
     return bench
 
 

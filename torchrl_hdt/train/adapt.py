@@ -25,7 +25,7 @@ from torch import nn
 
 from torchrl_hdt.collectors.multi import (ExplorationSlice, make_multi_collector, rollout_env_slice,
                                           split_batch)
-from torchrl_hdt.collectors.online import (EpsilonGreedy, OnlineEpisodeBuffer, make_collector,
+from torchrl_hdt.collectors.online import (EpsilonGreedy, OnlineEpisodeBuffer, episode_returns, make_collector,
                                            make_rollout_env)
 from torchrl_hdt.data.sampler import demo_batch
 from torchrl_hdt.device import module_device
@@ -33,7 +33,7 @@ from torchrl_hdt.envs.suite import Suite, seed_episodes
 from torchrl_hdt.modules import (PromptTuner, RolloutContext, freeze_all_but_adapters,
                                  inject_adapters, make_dt_actor, make_pdt_actor)
 from torchrl_hdt.modules.specs import HDTSpec
-from torchrl_hdt.objectives import ActionMSELoss
+from torchrl_hdt.objectives import make_dt_loss
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.protocol import episode_seeds
@@ -123,7 +123,7 @@ def meta_il(adaptation: Adaptation, demo: TensorDictBase, cfg: PipelineConfig, d
     if "action" not in demo.keys():
         raise ValueError("meta-IL needs the demonstration's expert actions (no 'action' key)")
     demo = demo.select("observation", "action", "return_to_go").to_tensordict()
-    learner = Learner(ActionMSELoss(adaptation.actor), adaptation.parameters(), lr=cfg.il.lr,
+    learner = Learner(make_dt_loss(adaptation.actor), adaptation.parameters(), lr=cfg.il.lr,
                       weight_decay=cfg.weight_decay, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
 
@@ -139,12 +139,11 @@ def meta_il(adaptation: Adaptation, demo: TensorDictBase, cfg: PipelineConfig, d
 
 def make_lfo_policy(adaptation: Adaptation, suite: Suite, cfg: PipelineConfig, env) -> RolloutContext:
     """The rollout policy of meta-LfO: the adapted DT on the last K steps, then ε-greedy with the
-    first ``lfo_greedy_episodes`` envs of the batch greedy (``policy.exploration``); ``env`` gives
-    the action bounds, ``cfg.lfo.episodes_per_iteration`` the batch size."""
+    first ``lfo.greedy_episodes`` envs of the batch greedy (``policy.exploration``); ``env`` gives
+    the action spec, ``cfg.lfo.episodes_per_iteration`` the batch size."""
     n_envs, n_greedy = cfg.lfo.episodes_per_iteration, cfg.lfo.greedy_episodes
-    low, high = env.action_spec.space.low, env.action_spec.space.high
     rates = [0.0] * n_greedy + [cfg.lfo.eps] * (n_envs - n_greedy)
-    explore = EpsilonGreedy(rates, low[0] if low.dim() > 1 else low, high[0] if high.dim() > 1 else high)
+    explore = EpsilonGreedy(rates, spec=env.action_spec)
     return RolloutContext(adaptation.actor, cfg.context, suite.obs_dim, suite.act_dim,
                           exploration=explore, autocast=cfg.autocast)
 
@@ -216,8 +215,7 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         env.close()
         collector, batches = None, None
     buffer = OnlineEpisodeBuffer(cfg.lfo.iterations * n_envs, horizon)
-    loss = ActionMSELoss(adaptation.actor)
-    loss.set_keys(mask="target_mask")  # which executed actions are targets: imitation_mask
+    loss = make_dt_loss(adaptation.actor, mask="target_mask")  # which executed actions are targets: imitation_mask
     learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo.lr, weight_decay=cfg.weight_decay,
                       grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
@@ -246,11 +244,11 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         data = collect(it)
         ok = episode_success(suite, data)  # bookkeeping
         buffer.extend(data)
-        returns = data["next", "reward"].sum((-2, -1))
+        returns = episode_returns(data)
         greedy = returns[:n_greedy].mean().item() if n_greedy else None
         stored = buffer.episodes if needs_success else buffer.episodes.exclude(("next", "success"))
         stored_success = episode_success(suite, stored) if needs_success else None
-        selected = select_episodes(cfg.lfo.train_on, stored["next", "reward"].sum((-2, -1)), greedy,
+        selected = select_episodes(cfg.lfo.train_on, episode_returns(stored), greedy,
                                    stored_success, cfg.lfo.top_fraction)
         targets = imitation_mask(stored["explored"], cfg.lfo.imitate_exploration, selected, stored_success)
         updates = cfg.lfo.updates_per_iteration if selected.any() else 0

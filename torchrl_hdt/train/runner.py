@@ -43,8 +43,8 @@ from torchrl_hdt.baselines.offline import BaselineOffline
 from torchrl_hdt.baselines.simpl import SimplOffline
 from torchrl_hdt.baselines.simpl_adapt import SimplAdaptation
 from torchrl_hdt.collectors.online import make_rollout_env
-from torchrl_hdt.data.dataset import read_json, write_json
 from torchrl_hdt.envs.suite import Suite, Task
+from torchrl_hdt.io import atomic_path, read_json, write_json
 from torchrl_hdt.record.loggers import flat_hparams, resolve_logger
 from torchrl_hdt.record.videos import key_frames, record_episodes
 from torchrl_hdt.train.adapt import Adaptation, demo_without_actions, meta_il, meta_lfo, prepare_adaptation
@@ -227,8 +227,8 @@ def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: Pipel
                                              f"{setting}-{task.name}-seed{seed}-{when}",
                                              episode_seeds(seed, task.task_id, f"eval-{when}", 0, videos),
                                              context=cfg.context, autocast=cfg.autocast)
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    torch.save(key_frames(frames, 6).clone(), path.parent / f"frames-{when}.pt")
+                    with atomic_path(path.parent / f"frames-{when}.pt") as tmp:
+                        torch.save(key_frames(frames, 6).clone(), tmp)
 
             try:
                 before, curve, first = greedy("eval-before"), [], None
