@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.lock import lock_directory
+from torchrl_hdt.record.loggers import resolve_logger
 from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.pipeline import adaptation_tasks, example_config, print_help, run_main, run_offline, suite_kwargs
 from torchrl_hdt.train.results import print_table, save_results, task_rows
@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None) -> None:
     kwargs = suite_kwargs(args)
     tasks = adaptation_tasks(get_suite(args.suite, **kwargs), cfg, args.tasks)
     with lock_directory(run_dir, "run directory"):  # one process per run directory
-        logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
+        # log.logger: csv (default), tensorboard, wandb or mlflow; rank 0 logs for a torchrun group
+        logger = resolve_logger(cfg.log.logger, run_dir, "logs", hparams=cfg) if is_main() else None
 
         # 1-3. expert data, DT pre-training (Algorithm 3), hypernetwork training (Algorithm 1)
         off = run_offline(args.suite, cfg, run_dir, args.data_dir or run_dir / "data", args.workers,
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> None:
         #    fine-tuned on the demonstration's expert actions
         adapt_dir = adaptation_dir(run_dir / "adapt-il", off, cfg, "meta-il", args.init)  # one per setting
         rows = task_rows(run_adaptation(off, cfg, "meta-il", tasks, args.seeds, adapt_dir, init=args.init,
-                                        logger=logger))
+                                        logger=logger, videos=cfg.log.videos))
 
         if not is_main():  # under torchrun: rank 0 writes the table and the files
             return

@@ -11,6 +11,7 @@ from torchrl_hdt.presets import build_model, get_model
 from torchrl_hdt.train import (demo_without_actions, get_training_preset, meta_il, meta_lfo,
                                prepare_adaptation, set_normalization)
 from torchrl_hdt.train.learner import Learner
+from torchrl_hdt.train.stage import Stage
 
 T = 30
 TEST_TASK = "s3_2-g1_1"
@@ -122,7 +123,7 @@ def test_meta_lfo_over_two_collector_workers_collects_the_single_process_episode
         out = meta_lfo(adaptation, suite, TEST_TASK, demo, cfg, tmp_path / str(workers), seed=1, progress=False,
                        collector_workers=workers)
         buffer = OnlineEpisodeBuffer(6, T)
-        buffer.load_state_dict(torch.load(tmp_path / str(workers) / "meta_lfo.pt", weights_only=True)["state"]["buffer"])
+        assert Stage("meta_lfo", tmp_path / str(workers), cfg.lfo.iterations).load({"buffer": buffer})["done"]
         runs.append((buffer.episodes, out["history"], [p.detach().clone() for p in adaptation.parameters()]))
     (one, hist1, psi1), (multi, hist2, psi2) = runs
     assert one.shape == multi.shape == (6, T)

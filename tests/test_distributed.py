@@ -102,7 +102,7 @@ def test_resume_after_an_interruption_under_ddp_equals_the_uninterrupted_run(dat
     out.mkdir()
     crashed = torchrun(tmp_path, data, out, "3", env={"CRASH_AT_UPDATE": str(2 * CFG.offline.updates_per_iteration + 1)})
     assert crashed.returncode != 0 and not (out / "final.pt").exists()
-    assert torch.load(out / "pretrain.pt", weights_only=True)["iteration"] == 2
+    assert Stage("pretrain", out, 2).record()["iteration"] == 2
     proc = torchrun(tmp_path, data, out, "3")
     assert proc.returncode == 0, proc.stderr[-3000:]
     got = torch.load(out / "final.pt")

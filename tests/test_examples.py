@@ -47,10 +47,12 @@ def test_rerun_is_a_noop_and_reproduces_the_table(lfo_run):
 
 def test_meta_il_end_to_end(lfo_run):
     run_dir, _, _ = lfo_run  # reuses the data and the offline checkpoints
-    proc = run("meta_il.py", run_dir)
+    assert not list(run_dir.rglob("events.out.tfevents*"))
+    proc = run("meta_il.py", run_dir, "log.logger=tensorboard")  # the config's logger reaches the run
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results_meta_il.json").read_text())
     assert results["tasks"][0]["task"] == "s3_2-g1_1"
+    assert list(run_dir.rglob("events.out.tfevents*"))
 
 
 def test_bad_options_fail_clearly(tmp_path):

@@ -114,3 +114,8 @@ def test_videos_and_key_frames_before_and_after_adaptation(offline, tmp_path):
     assert list((tmp_path / "logs" / "scalars").rglob("*.csv"))  # the default CSV logger got the stage's metrics
     with pytest.raises(ValueError, match="videos must be an integer >= 0"):
         run_adaptation(offline, CFG, "no-ft", [TASK], [0], tmp_path / "bad", videos=-1)
+
+
+def test_videos_are_for_the_dt_methods_only(tmp_path):
+    with pytest.raises(ValueError, match="videos are recorded for the DT-based methods only, not object"):
+        run_adaptation(object(), CFG, "no-ft", [], [0], tmp_path, videos=1)

@@ -1,7 +1,7 @@
 """The console scripts that ``pip install`` puts on the ``PATH`` (``[project.scripts]`` in
 ``pyproject.toml``) for the commands whose ``python -m`` form ends through
 :func:`~torchrl_hdt.train.pipeline.run_main` (a bad option or an unusable directory in one line on
-stderr, not a traceback). ``torchrl-hdt-presets``, ``torchrl-hdt-expert-report`` and
+stderr, not a traceback). ``torchrl-hdt-presets``, ``torchrl-hdt-expert-quality`` and
 ``torchrl-hdt-policy`` call their module's ``main`` directly."""
 from __future__ import annotations
 

@@ -182,7 +182,7 @@ def _compare(args, p: Plan) -> dict:
     split_of = {t.name: s for s, ts in splits.items() for t in ts}
     name = root.name
     out = root / f"results-{args.split}"
-    logger = make_logger("csv", root, "logs")
+    logger = make_logger(base.log.logger, root, "logs")  # log.logger=tensorboard|wandb|mlflow
     progress = not args.quiet
     rows, per_task_tables, lfo_curves, il_curves, raw = [], {}, {}, {}, {}
     timing, adapt_seconds, train_evaluated = {}, {}, {}
@@ -204,7 +204,8 @@ def _compare(args, p: Plan) -> dict:
         def run(setting, task_names, seeds, c=cfg, **kw):
             return run_adaptation(off, c, setting, task_names, seeds,
                                   adaptation_dir(adapt_root, off, c, setting, method.init), init=method.init,
-                                  logger=logger, progress=progress, **kw)
+                                  logger=logger, progress=progress,
+                                  videos=0 if method.kind in ("baseline", "simpl") else c.log.videos, **kw)
 
         shared = {"no-ft-train": run("no-ft", train_eval, args.seeds[:1]) if train_eval else []}
         if "meta-il" in args.settings and "meta-il" in method.adapts:

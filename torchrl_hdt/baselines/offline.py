@@ -30,7 +30,7 @@ from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.protocol import settings_key, task_splits
 from torchrl_hdt.train.stage import Stage
 
-__all__ = ["BaselineOffline", "baseline_key", "expert_data", "run_baseline_offline"]
+__all__ = ["BaselineOffline", "baseline_key", "expert_data", "run_baseline_offline", "training_stats"]
 
 
 @dataclass
@@ -79,6 +79,15 @@ def expert_data(suite_name: str, cfg: PipelineConfig, data_dir: str | Path, work
     return suite, dataset, splits, train, {k: v for k, v in dataset.meta.items() if k != "task_names"}
 
 
+def training_stats(directory: str | Path, dataset: ExpertDataset, train) -> dict:
+    """The observation statistics of the training tasks ``train``, computed once and kept in
+    ``<directory>/stats.json`` (a checkpoint directory's: the offline agent is normalised by them)."""
+    path = Path(directory) / "stats.json"
+    if not path.is_file():
+        write_json(path, compute_stats(dataset, train))
+    return read_json(path, "delete it: it is recomputed from the dataset")
+
+
 def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_dir: str | Path,
                          workers: int = 2, seed: int = 0, logger=None, progress: bool = True,
                          suite_kwargs: dict | None = None, spec: BaselineSpec | None = None) -> BaselineOffline:
@@ -91,10 +100,7 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     suite, dataset, splits, train, meta = expert_data(suite_name, cfg, data_dir, workers, seed, progress, suite_kwargs)
     key = baseline_key(spec, meta, train, seed)
     directory = Path(run_dir) / "checkpoints" / f"{spec.algorithm}-{key}"
-    stats_path = directory / "stats.json"
-    if not stats_path.is_file():  # from the training tasks only
-        write_json(stats_path, compute_stats(dataset, train))
-    stats = read_json(stats_path, "delete it: it is recomputed from the dataset")
+    stats = training_stats(directory, dataset, train)
     agent = Agent(spec, suite.obs_dim, suite.act_dim, stats, device)
     buffer = transition_buffer(torch.cat([episode_transitions(dataset.episodes(t).to_tensordict()) for t in train]),
                                spec.batch_size)

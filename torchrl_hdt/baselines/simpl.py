@@ -38,13 +38,12 @@ from torch import nn
 from torchrl.data import Unbounded
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from torchrl_hdt.baselines.offline import expert_data
+from torchrl_hdt.baselines.offline import expert_data, training_stats
 from torchrl_hdt.baselines.simpl_networks import (POLICY_TASK_KEY, TASK_KEY, SkillModel, TaskEncoder,
                                                   make_high_level_actor, make_high_level_qvalue,
                                                   set_observation_stats)
 from torchrl_hdt.baselines.simpl_specs import SimplSpec, get_simpl_preset
-from torchrl_hdt.data.dataset import ExpertDataset, compute_stats
-from torchrl_hdt.io import read_json, write_json
+from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.device import resolve_device, to_device
 from torchrl_hdt.envs.suite import Suite
 from torchrl_hdt.train.config import PipelineConfig
@@ -269,10 +268,7 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
     suite, dataset, splits, train, meta = expert_data(suite_name, cfg, data_dir, workers, seed, progress, suite_kwargs)
     key = simpl_key(spec, meta, train, seed)
     directory = Path(run_dir) / "checkpoints" / f"simpl-{key}"
-    stats_path = directory / "stats.json"
-    if not stats_path.is_file():  # from the training tasks only
-        write_json(stats_path, compute_stats(dataset, train))
-    stats = read_json(stats_path, "delete it: it is recomputed from the dataset")
+    stats = training_stats(directory, dataset, train)
     episodes = torch.cat([dataset.episodes(t).select("observation", "action", ("next", "reward")).to_tensordict()
                           for t in train])
     skills = set_observation_stats(SkillModel(suite.obs_dim, suite.act_dim, spec.horizon, spec.skill_dim,

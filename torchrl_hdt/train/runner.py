@@ -160,7 +160,7 @@ def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: Pipel
         offline: from :func:`~torchrl_hdt.train.pipeline.run_offline` (or, for the offline-RL
             baselines, :func:`~torchrl_hdt.baselines.offline.run_baseline_offline`; for SiMPL,
             :func:`~torchrl_hdt.baselines.simpl.run_simpl_offline`).
-        cfg: the pipeline settings (``il_*``, ``lfo_*``, ``eps``, ``eval_episodes``).
+        cfg: the pipeline settings (its ``il``, ``lfo``, ``eval`` and ``log`` groups).
         setting: ``"no-ft"``, ``"meta-il"`` or ``"meta-lfo"``.
         tasks: task names (any split; the caller decides which split it reports).
         seeds: adaptation seeds.
@@ -181,8 +181,8 @@ def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: Pipel
     _check(setting, init, seeds)
     if not isinstance(videos, int) or videos < 0:
         raise ValueError(f"videos must be an integer >= 0, got {videos!r}")
-    if videos and isinstance(offline, BaselineOffline):
-        raise ValueError(f"videos are recorded for the DT-based methods only, not {offline.spec.algorithm}")
+    if videos and not isinstance(offline, Offline):  # the baselines and SiMPL have no window actor
+        raise ValueError(f"videos are recorded for the DT-based methods only, not {type(offline).__name__}")
     prepare = _preparer(offline, cfg, setting, init)
     suite, out_dir = offline.suite, Path(out_dir)
     tasks = [suite.task(t) for t in tasks]

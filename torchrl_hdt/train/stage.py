@@ -123,6 +123,12 @@ class Stage:
         record = self._read(None)
         return None if record is None else record.state_dict()
 
+    def load(self, state: Mapping[str, Any]) -> dict | None:
+        """Loads the newest readable checkpoint into ``state``'s objects (any of the stage's, by
+        name) and the global RNGs, and returns its record; ``None`` if there is none."""
+        record = self._read(state)
+        return None if record is None else record.state_dict()
+
     def _checkpoint(self, record: _Record, state: Mapping[str, Any]) -> Checkpoint:
         ckpt = Checkpoint(format="archive")
         ckpt.register(RECORD, record, adapter=_TORCH_PAYLOAD)
