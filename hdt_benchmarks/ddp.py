@@ -8,7 +8,10 @@ intra-op thread, so the ratio measures the scaling of the data-parallel path; th
 with 2 threads (the whole 2-core machine for one process) is reported beside it.
 
 Contenders are launched round-robin (one launch each per round, the order rotated every round):
-``single_1t`` and ``single_2t`` as one process, ``ddp_2x1t`` through ``torch.distributed.run``.
+``single_1t`` and ``single_2t`` as one process, ``ddp_2x1t`` through ``torch.distributed.run``, and
+``pair_1t``: two independent ``single_1t`` processes at once, each on the full 64 windows, which is
+the most two processes of this machine's cores can do with no communication at all (shared caches
+and memory bandwidth); ``ddp_vs_pair`` says how much of that ceiling the data-parallel path keeps.
 Each launch times ``updates`` updates after 2 warm-up updates; its rate is global windows per
 second. Run it alone on the machine: any other load breaks the comparison.
 
@@ -32,7 +35,7 @@ from hdt_benchmarks.common import check, median, ratio
 
 NAME = "ddp"
 FIELDS = ("size", "updates", "repeats", "calibration", "windows_per_s", "ddp_vs_single_1t",
-          "ddp_vs_single_2t", "checks")
+          "ddp_vs_single_2t", "pair_vs_single_1t", "ddp_vs_pair", "checks")
 #: seconds the paper-size measurement aims to take (calibration launch included)
 BUDGET_S = 180.0
 SIZES = {"paper": dict(embed_dim=512, n_layers=4, n_heads=8, batch=64),
@@ -75,15 +78,23 @@ def worker(size: str, updates: int, threads: int) -> None:
         print(json.dumps({"seconds": seconds, "world": world()[1]}))
 
 
-def _launch(size: str, updates: int, procs: int, threads: int) -> float:
-    """Runs one launch; returns the seconds its ``updates`` timed updates took (rank 0)."""
+def _launch(size: str, updates: int, procs: int, threads: int, copies: int = 1) -> float:
+    """Runs one launch (``copies`` independent ones at once); returns the seconds its ``updates``
+    timed updates took (rank 0; the slowest copy)."""
     env = dict(os.environ, OMP_NUM_THREADS=str(threads))
     cmd = [sys.executable, "-m", "hdt_benchmarks.ddp", size, str(updates), str(threads)]
     if procs > 1:
         cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(procs),
                "-m", "hdt_benchmarks.ddp", size, str(updates), str(threads)]
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800, check=True).stdout
-    return json.loads(out.strip().splitlines()[-1])["seconds"]
+    running = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+               for _ in range(copies)]
+    seconds = []
+    for proc in running:
+        out, _ = proc.communicate(timeout=1800)
+        if proc.returncode:
+            raise subprocess.CalledProcessError(proc.returncode, cmd)
+        seconds.append(json.loads(out.strip().splitlines()[-1])["seconds"])
+    return max(seconds)
 
 
 def updates_for_budget(budget_s: float, launch_s: float, update_s: float, repeats: int,
@@ -118,23 +129,27 @@ def run(smoke: bool = False, repeats: int | None = None, budget_s: float | None 
     updates, calibration = 2, None
     if budget_s is not None:
         wall, overhead, update_s = _calibrate(size)
-        rounds_that_fit = int((budget_s - wall) / (3 * (overhead + 2 * update_s)))
+        rounds_that_fit = int((budget_s - wall) / (4 * (overhead + 2 * update_s)))
         repeats = max(1, min(repeats, rounds_that_fit))  # fewer rounds before fewer updates
-        updates = updates_for_budget(budget_s - wall, overhead, update_s, repeats)
+        updates = updates_for_budget(budget_s - wall, overhead, update_s, repeats, launches=4)
         calibration = {"launch_s": overhead, "update_s": update_s, "budget_s": budget_s}
-    launches = {"single_1t": (1, 1), "single_2t": (1, 2), "ddp_2x1t": (2, 1)}
+    launches = {"single_1t": (1, 1, 1), "single_2t": (1, 2, 1), "ddp_2x1t": (2, 1, 1), "pair_1t": (1, 1, 2)}
     times = {name: [] for name in launches}
     names = list(launches)
     for r in range(repeats):
-        for name in names[r % 3:] + names[:r % 3]:
+        for name in names[r % 4:] + names[:r % 4]:
             times[name].append(_launch(size, updates, *launches[name]))
     batch = SIZES[size]["batch"]
-    rate = {name: batch * updates / median(t) for name, t in times.items()}
+    rate = {name: batch * updates * launches[name][2] / median(t) for name, t in times.items()}
     vs_1t, vs_2t = ratio(times["single_1t"], times["ddp_2x1t"]), ratio(times["single_2t"], times["ddp_2x1t"])
+    # the pair does twice the single process's work in its time
+    pair = median([2 * a / b for a, b in zip(times["single_1t"], times["pair_1t"])])
     return {"size": size, "updates": updates, "repeats": repeats, "calibration": calibration,
             "windows_per_s": rate, "ddp_vs_single_1t": vs_1t, "ddp_vs_single_2t": vs_2t,
+            "pair_vs_single_1t": pair, "ddp_vs_pair": vs_1t / pair,
             "checks": [check("paper: 2 procs / 1 proc (1 thread each) windows/s", vs_1t, 1.6),
-                       check("paper: 2 procs x 1 thread / 1 proc x 2 threads", vs_2t, 1.0)]}
+                       check("paper: 2 procs x 1 thread / 1 proc x 2 threads", vs_2t, 1.0),
+                       check("paper: 2 DDP procs / 2 independent procs (the cores' ceiling)", vs_1t / pair, 0.9)]}
 
 
 if __name__ == "__main__":

@@ -72,9 +72,9 @@ def test_smoke_figures_are_finite_and_checks_consistent(smoke):
                 assert c["value"] > 0, (name, c)
             expected = c["value"] >= c["target"] if c["op"] == ">=" else c["value"] <= c["target"]
             assert c["pass"] == expected, (name, c)
-    # train_step 2 sizes x 2 peers + loss, mfu, finetune 2, rollout 2 suites, collection 1 suite, ddp 2,
+    # train_step 2 sizes x 2 peers + loss, mfu, finetune 2, rollout 2 suites, collection 1 suite, ddp 3,
     # multisync 1 suite
-    assert n_checks == 5 + 1 + 2 + 2 + 1 + 2 + 1
+    assert n_checks == 5 + 1 + 2 + 2 + 1 + 3 + 1
     assert smoke["all_pass"] == all(c["pass"] for r in smoke["benchmarks"].values()
                                     for c in r["checks"] if not c["skipped"])
 

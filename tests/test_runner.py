@@ -79,6 +79,24 @@ def test_adaptation_dir_names_the_settings(offline, tmp_path):
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(), "meta-lfo")
     assert a != adaptation_dir(tmp_path, offline, CFG.replace(lfo=dict(eps=0.5)), "meta-lfo")
     assert a != adaptation_dir(tmp_path, offline, CFG, "meta-lfo", init="random")
+    # how many processes step the episodes changes no result
+    assert a == adaptation_dir(tmp_path, offline, CFG.replace(lfo=dict(collector_workers=2)), "meta-lfo")
+
+
+def test_collector_workers_setting_reaches_meta_lfo(offline, tmp_path, monkeypatch):
+    """lfo.collector_workers=2 runs the online episodes over TorchRL's MultiSyncCollector (the
+    runner's own env batch is not passed down) and collects the single-process episodes."""
+    cfg = CFG.replace(lfo=dict(episodes_per_iteration=3, greedy_episodes=1))
+    one = run_adaptation(offline, cfg, "meta-lfo", [TASK], [0], tmp_path / "1", progress=False)
+    made, make = [], adapt.make_multi_collector
+    monkeypatch.setattr(adapt, "make_multi_collector", lambda envs, *a, **k: made.append(len(envs)) or make(envs, *a, **k))
+    two = run_adaptation(offline, cfg.replace(lfo=dict(collector_workers=2)), "meta-lfo", [TASK], [0],
+                         tmp_path / "2", progress=False)
+    assert made == [2]  # one MultiSyncCollector of 2 workers for the whole run
+    assert [c[0] for c in two[0].curve] == [3, 6]
+    assert one[0].curve == two[0].curve and one[0].first_success == two[0].first_success
+    with pytest.raises(ValueError, match="collector_workers"):
+        CFG.replace(lfo=dict(collector_workers=0))
 
 
 def test_reward_only_rule_never_reads_success(offline, tmp_path, monkeypatch):

@@ -162,7 +162,7 @@ def episode_success(suite: Suite, episodes: TensorDictBase) -> torch.Tensor | No
 
 def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, cfg: PipelineConfig,
              directory: str | Path, seed: int = 0, logger=None, progress: bool = True,
-             name: str = "meta_lfo", env=None, collector_workers: int = 1) -> dict:
+             name: str = "meta_lfo", env=None, collector_workers: int | None = None) -> dict:
     """Algorithm 2: online adaptation from a demonstration without actions.
 
     Every iteration collects ``lfo.episodes_per_iteration`` whole episodes with TorchRL's
@@ -186,7 +186,8 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
             the demo's return (:func:`~torchrl_hdt.collectors.make_rollout_env`) to reuse.
         collector_workers: processes stepping the envs (TorchRL's ``MultiSyncCollector``, each
             worker a slice of the batch, :mod:`torchrl_hdt.collectors.multi`); 1: TorchRL's
-            ``Collector`` in this process. The same seeds give the same episodes either way.
+            ``Collector`` in this process; default ``cfg.lfo.collector_workers``. The same seeds
+            give the same episodes either way.
 
     Returns:
         the stage result; its ``history`` has, per iteration, the collected episodes' success
@@ -200,6 +201,7 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     task = suite.task(task)
     demo = demo_without_actions(demo)
     target_return = float(demo["return_to_go"][0])
+    collector_workers = cfg.lfo.collector_workers if collector_workers is None else collector_workers
     if collector_workers < 1 or (collector_workers > 1 and env is not None):
         raise ValueError(f"collector_workers must be >= 1, and 1 with an existing env (the workers make "
                          f"their own), got collector_workers={collector_workers}, env={env is not None}")

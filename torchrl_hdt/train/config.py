@@ -181,9 +181,13 @@ class LfOConfig(_Group):
     #: current policy's own return (needed by ``train_on="improving"``); they count as online
     #: episodes like the others
     greedy_episodes: int = 0
+    #: processes stepping the online episodes of the DT methods (TorchRL's ``MultiSyncCollector``,
+    #: each a slice of the batch; 1: ``Collector`` in this process). The same seeds give the same
+    #: episodes with any number (tested), so it is part of no result's key
+    collector_workers: int = 1
 
     def _rules(self):
-        self._at_least(1, "episodes_per_iteration", "batch_size")
+        self._at_least(1, "episodes_per_iteration", "batch_size", "collector_workers")
         self._at_least(0, "iterations", "updates_per_iteration")
         n, g = self.episodes_per_iteration, self.greedy_episodes
         if not 0 <= g < n or (self.train_on == "improving" and g == 0):

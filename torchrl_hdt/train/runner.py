@@ -93,6 +93,7 @@ def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, s
     """``<out_dir>/<setting>-<model>-<init>-<key>``: one directory per setting, method and
     everything that made its models (the offline key) and its adaptation settings."""
     adaptation = {k: v for k, v in cfg.to_dict().items() if k != "log"}  # what is logged changes no result
+    adaptation["lfo"] = {k: v for k, v in adaptation["lfo"].items() if k != "collector_workers"}  # nor this
     return Path(out_dir) / f"{setting}-{cfg.model_name}-{init}-{settings_key(offline.key, adaptation, setting, init)}"
 
 
@@ -120,8 +121,9 @@ class DTAdaptation:
     def meta_il(self, *args, **kwargs) -> dict:
         return meta_il(self.adaptation, *args, **kwargs)
 
-    def meta_lfo(self, *args, **kwargs) -> dict:
-        return meta_lfo(self.adaptation, *args, **kwargs)
+    def meta_lfo(self, *args, env=None, **kwargs) -> dict:
+        # several collector workers make their own envs (lfo.collector_workers)
+        return meta_lfo(self.adaptation, *args, env=env if self.cfg.lfo.collector_workers == 1 else None, **kwargs)
 
 
 def _preparer(offline: Offline | BaselineOffline | SimplOffline, cfg: PipelineConfig, setting: str,
