@@ -44,3 +44,15 @@ def test_rerun_trains_nothing(run):
     again = run_reproduce(run_dir, ARGS)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "iterations in" not in again.stderr and json.loads(out.read_text())["rows"] == rows
+
+
+def test_a_run_of_one_method_keeps_the_others_rows(run):
+    """--methods bc on the same run directory: BC's row is replaced (by the same, read back), the
+    rows of CQL, IQL and SiMPL from the earlier run stay in the table."""
+    run_dir, _ = run
+    out = run_dir / "pointmaze-goal-observable-tiny" / "results-test"
+    before = json.loads((out / "results.json").read_text())["rows"]
+    again = run_reproduce(run_dir, [a for a in ARGS if a not in ("cql", "iql", "simpl")])
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert json.loads((out / "results.json").read_text())["rows"] == before
+    assert all(f"| {m} |" in (out / "table.md").read_text() for m in ("BC", "CQL", "IQL", "SiMPL"))

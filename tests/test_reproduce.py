@@ -69,6 +69,11 @@ def test_summary_reads_stored_rows(run, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--summary", "--json"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and isinstance(json.loads(proc.stdout)["rows"], list)
+    stored = {(r["observation"], r["split"]) for r in json.loads(proc.stdout)["rows"] if r["suite"] == "pointmaze"}
+    text = subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--summary"], capture_output=True, text=True,
+                          timeout=120).stdout
+    for observation, split in stored:  # one table per stored comparison, headed by what it is of
+        assert f"## pointmaze, {observation}, small scale, {split} tasks" in text
 
 
 @pytest.mark.parametrize("extra, message", [

@@ -24,8 +24,10 @@ applied to the ``--scale`` training preset.
 Writes ``<run-dir>/<suite>-<observation>-<scale>/results-<split>/``: ``table.md`` (the paper's
 Table 1 rows and per-task meta-LfO, Table 2), ``results.json`` (every row and every (task, seed)
 result), figures (success against online episodes, meta-IL against updates, per-task bars, t-SNE of
-the generated adapters); ``--docs`` also copies the tables and figures to
-``docs/results/reproduce/``, which ``--summary`` reads.
+the generated adapters); ``--docs`` also writes them to ``docs/results/reproduce/``, which
+``--summary`` reads. Runs of method subsets build one table: the methods of an earlier run stay in
+it, a method run again replaces its row (:mod:`torchrl_hdt.train.comparison`; each row keeps the
+machine it was measured on).
 """
 from __future__ import annotations
 
@@ -33,7 +35,6 @@ import argparse
 import json
 import logging
 import re
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -49,16 +50,17 @@ from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.record.loggers import make_logger
 from torchrl_hdt.train.adapt import demo_without_actions
+from torchrl_hdt.train.comparison import update_comparison
 from torchrl_hdt.train.compose import compose_pipeline
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import is_main
-from torchrl_hdt.train.figures import generated_adapters, plot_curves, plot_per_task, plot_tsne
+from torchrl_hdt.train.figures import generated_adapters, plot_tsne
 from torchrl_hdt.train.methods import ABLATIONS, BASELINES, METHODS, SCALES, get_method
 from torchrl_hdt.train.pipeline import run_main, run_offline
 from torchrl_hdt.train.protocol import SPLITS, evenly_spaced, task_splits
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 from torchrl_hdt.train.selection import LFO_RULES, rule_settings
-from torchrl_hdt.train.tables import ROW_KEYS, markdown_per_task, markdown_table, per_task, summarize_row
+from torchrl_hdt.train.tables import ROW_KEYS, markdown_table, summarize_row
 
 __all__ = ["main", "reproduce", "summary_rows"]
 
@@ -184,7 +186,7 @@ def _compare(args, p: Plan) -> dict:
     out = root / f"results-{args.split}"
     logger = make_logger(base.log.logger, root, "logs")  # log.logger=tensorboard|wandb|mlflow
     progress = not args.quiet
-    rows, per_task_tables, lfo_curves, il_curves, raw = [], {}, {}, {}, {}
+    rows, raw = [], {}
     timing, adapt_seconds, train_evaluated = {}, {}, {}
     tsne = None
     for method in map(get_method, args.methods):
@@ -210,7 +212,6 @@ def _compare(args, p: Plan) -> dict:
         shared = {"no-ft-train": run("no-ft", train_eval, args.seeds[:1]) if train_eval else []}
         if "meta-il" in args.settings and "meta-il" in method.adapts:
             shared["meta-il"] = run("meta-il", tasks, args.seeds, il_curve=args.il_curve)
-            il_curves[method.label] = shared["meta-il"]
         finetuned, percent = _finetuned(off, suite)
         labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
                       split=args.split, finetuned=finetuned, finetuned_percent=round(percent, 3))
@@ -223,9 +224,6 @@ def _compare(args, p: Plan) -> dict:
                 spent.append(results["meta-lfo"])
             label = method.label + (f" [{rule}]" if rule and len(rules) > 1 else "")
             rows.append(summarize_row(results, rule=rule, **labels))
-            if rule is not None:
-                per_task_tables[label] = per_task(results["meta-lfo"])
-                lfo_curves[label] = results["meta-lfo"]
             raw[label] = {k: [r.to_dict() for r in v] for k, v in results.items()}
         if tsne is None and method.name == "hdt" and off.hypernet is not None and method.init == "hypernet" \
                 and is_main():
@@ -238,40 +236,21 @@ def _compare(args, p: Plan) -> dict:
 
     if not is_main():  # under torchrun: rank 0 writes the tables and figures
         return {"rows": rows}
-    title = f"{name}, {args.split} tasks, seeds {args.seeds}"
-    figures = []
-    if lfo_curves:
-        figures.append(plot_curves(lfo_curves, out / "lfo_success_vs_episodes.png", f"meta-LfO: {title}"))
-        figures.append(plot_per_task(per_task_tables, out / "lfo_per_task.png", f"meta-LfO per task: {title}"))
-    if il_curves and args.il_curve:
-        figures.append(plot_curves(il_curves, out / "il_success_vs_updates.png", f"meta-IL: {title}",
-                                   "adapter updates on the demonstration", "greedy success rate"))
-    if tsne is not None:
-        figures.append(out / "tsne_adapters.png")
     meta = {"suite": args.suite, "observation": observation, "scale": args.scale, "split": args.split,
             "tasks": tasks, "train_tasks_evaluated": train_evaluated, "seeds": args.seeds,
             "splits": {k: [t.name for t in v] for k, v in splits.items()},
             "config": base.to_dict(), "overrides": args.overrides, "rules": {r: LFO_RULES[r] for r in args.rules},
-            "machine": machine_summary(), "torch_threads": torch.get_num_threads(), "wall_time_s": timing,
-            "adaptation_seconds": adapt_seconds,
+            "machine": machine_summary(), "machines": {label: machine_summary() for label in raw},
+            "torch_threads": torch.get_num_threads(), "wall_time_s": timing, "adaptation_seconds": adapt_seconds,
             "tsne": tsne}
-    result = {"meta": meta, "rows": rows, "per_task": per_task_tables, "results": raw}
-    from torchrl_hdt.io import write_json
-
-    write_json(out / "results.json", result)
-    text = (f"# {title}\n\n{machine_summary()}; wall time of this invocation per method (s): {timing}; "
-            f"adaptation time, summed over every (task, seed) result whenever it ran (s): {adapt_seconds}\n\n"
-            f"{markdown_table(rows)}\n\nPer task, meta-LfO: success before → after (data efficiency)\n\n"
-            f"{markdown_per_task(per_task_tables)}\n")
-    (out / "table.md").write_text(text)
+    for row, label in zip(rows, raw):
+        row["label"] = label
+    # earlier runs of other methods on this run directory stay in its table (a method's row is replaced)
+    tsne_figure = out / "tsne_adapters.png"
+    result, text = update_comparison({"meta": meta, "rows": rows, "results": raw}, out)
     print(text)
     if args.docs:
-        DOCS.mkdir(parents=True, exist_ok=True)
-        stem = f"{name}-{args.split}"
-        write_json(DOCS / f"{stem}.json", result)
-        (DOCS / f"{stem}.md").write_text(text)
-        for fig in figures:
-            shutil.copyfile(fig, DOCS / f"{stem}-{Path(fig).name}")
+        update_comparison(result, DOCS, stem=f"{name}-{args.split}", tsne=tsne_figure)
     return result
 
 
@@ -302,7 +281,14 @@ def main(argv=None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     if args.summary:
         rows = summary_rows(DOCS, args.suite)
-        print(json.dumps({"rows": rows}, indent=1) if args.json else markdown_table(rows))
+        if args.json:
+            print(json.dumps({"rows": rows}, indent=1))
+            return
+        tables: dict[tuple, list[dict]] = {}  # one table per stored comparison
+        for row in rows:
+            tables.setdefault(tuple(row[k] for k in ("suite", "observation", "scale", "split")), []).append(row)
+        for (suite, observation, scale, split), group in tables.items():
+            print(f"## {suite}, {observation}, {scale} scale, {split} tasks\n\n{markdown_table(group)}\n")
         return
     torch.set_num_threads(args.threads)
     reproduce(args)

@@ -1,0 +1,80 @@
+"""The stored comparison: runs of method subsets merge into one table; tables and figures written."""
+import json
+
+import pytest
+
+from torchrl_hdt.train.comparison import labels, merge_comparisons, update_comparison, write_comparison
+from torchrl_hdt.train.runner import TaskResult
+from torchrl_hdt.train.tables import summarize_row
+
+META = dict(suite="pointmaze", observation="goal-hidden", scale="small", split="test")
+
+
+def comparison(methods: dict[str, float], machine: str, tasks=("t1", "t2"), seeds=(0, 1)) -> dict:
+    """One run's comparison: per method label, every (task, seed) meta-LfO result succeeds at ``after``."""
+    rows, results = [], {}
+    for label, after in methods.items():
+        lfo = [TaskResult(t, s, "meta-lfo", 0.1, after, first_success=3, curve=[(10, 0.2), (20, after)])
+               for t in tasks for s in seeds]
+        il = [TaskResult(t, s, "meta-il", 0.1, after, curve=[(0, 0.1), (5, 0.3), (50, after)]) for t in tasks for s in seeds]
+        rows.append({**summarize_row({"meta-lfo": lfo, "meta-il": il}, method=label, rule="reward", **META),
+                     "label": label})
+        results[label] = {"meta-lfo": [r.to_dict() for r in lfo], "meta-il": [r.to_dict() for r in il]}
+    meta = dict(META, tasks=list(tasks), machines={m: machine for m in methods}, wall_time_s={m: 1.0 for m in methods},
+                adaptation_seconds={m: 2.0 for m in methods}, train_tasks_evaluated={m: [] for m in methods}, tsne=None)
+    return {"meta": meta, "rows": rows, "results": results}
+
+
+def test_a_later_run_replaces_its_methods_and_keeps_the_others():
+    old = comparison({"HDT": 0.5, "PDT": 0.4}, "cpu A")
+    new = comparison({"PDT": 0.9, "BC": 0.7}, "cpu B", tasks=("t2", "t3"))
+    merged = merge_comparisons(old, new)
+    assert labels(merged) == ["HDT", "PDT", "BC"]
+    by_label = {r["label"]: r for r in merged["rows"]}
+    assert by_label["HDT"]["meta_lfo"] == 0.5 and by_label["PDT"]["meta_lfo"] == 0.9 and by_label["BC"]["meta_lfo"] == 0.7
+    assert merged["results"]["PDT"] == new["results"]["PDT"] and merged["results"]["HDT"] == old["results"]["HDT"]
+    assert merged["meta"]["machines"] == {"HDT": "cpu A", "PDT": "cpu B", "BC": "cpu B"}
+    assert merged["meta"]["tasks"] == ["t1", "t2", "t3"]
+
+
+def test_comparisons_of_different_splits_or_suites_do_not_merge():
+    for key, value in (("split", "validation"), ("observation", "goal-observable"), ("suite", "metaworld-ml45")):
+        other = comparison({"HDT": 0.5}, "cpu")
+        other["meta"][key] = value
+        with pytest.raises(ValueError, match=key):
+            merge_comparisons(comparison({"BC": 0.5}, "cpu"), other)
+
+
+def test_a_comparison_stored_before_labels_and_machines_per_method_still_merges():
+    old = comparison({"HDT [reward]": 0.5}, "cpu A")
+    for row in old["rows"]:
+        del row["label"]
+    machines = old["meta"].pop("machines")
+    old["meta"]["machine"] = machines["HDT [reward]"]
+    old["meta"]["train_tasks_evaluated"] = ["t9"]  # one list for the run's every method
+    merged = merge_comparisons(old, comparison({"BC": 0.7}, "cpu B"))
+    assert labels(merged) == ["HDT [reward]", "BC"]
+    assert merged["meta"]["machines"] == {"HDT [reward]": "cpu A", "BC": "cpu B"}
+    assert merged["meta"]["train_tasks_evaluated"] == {"HDT [reward]": ["t9"], "BC": []}
+
+
+def test_written_tables_and_figures_name_every_machine(tmp_path):
+    merged = merge_comparisons(comparison({"HDT": 0.5}, "cpu A"), comparison({"BC": 0.7}, "cpu B"))
+    text = write_comparison(merged, tmp_path, stem="pm")
+    assert "HDT: cpu A; BC: cpu B" in text and "| HDT | reward |" in text and "| BC | reward |" in text
+    stored = json.loads((tmp_path / "pm.json").read_text())
+    assert labels(stored) == ["HDT", "BC"] and set(stored["per_task"]) == {"HDT", "BC"}
+    assert (tmp_path / "pm.md").read_text() == text
+    for figure in ("lfo_success_vs_episodes", "lfo_per_task", "il_success_vs_updates"):
+        assert (tmp_path / f"pm-{figure}.png").stat().st_size > 5_000, figure
+
+
+def test_update_merges_into_what_the_directory_holds(tmp_path):
+    first, _ = update_comparison(comparison({"HDT": 0.5}, "cpu A"), tmp_path)
+    assert labels(first) == ["HDT"] and (tmp_path / "table.md").is_file() and (tmp_path / "results.json").is_file()
+    second, text = update_comparison(comparison({"BC": 0.7}, "cpu B"), tmp_path)
+    assert labels(second) == ["HDT", "BC"] and "| HDT |" in text
+    assert labels(json.loads((tmp_path / "results.json").read_text())) == ["HDT", "BC"]
+    (tmp_path / "results.json").write_text("{not json")
+    with pytest.raises(ValueError, match="rm "):
+        update_comparison(comparison({"BC": 0.7}, "cpu B"), tmp_path)

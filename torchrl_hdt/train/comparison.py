@@ -1,0 +1,129 @@
+"""The reproduction's stored comparison (``results.json``): merged across runs of method subsets,
+and rendered as the tables and figures.
+
+A comparison is ``{"meta": ..., "rows": [...], "per_task": {...}, "results": {label: {setting:
+[TaskResult dicts]}}}`` for one (suite, observation, scale, split). Running
+``python -m torchrl_hdt.reproduce --methods bc`` after ``--methods hdt`` on the same run directory
+(or with ``--docs`` into ``docs/results/reproduce/``) gives one table with both: a method's row and
+results, by its label, are replaced by the newer run's, the others kept, and each row keeps the
+machine, wall time and seeds it was measured with.
+
+Examples:
+    >>> old = {"meta": {"suite": "pointmaze", "observation": "goal-observable", "scale": "tiny",
+    ...                 "split": "test", "machines": {"HDT": "cpu A"}},
+    ...        "rows": [{"method": "HDT", "label": "HDT"}], "results": {"HDT": {}}}
+    >>> new = {"meta": dict(old["meta"], machines={"BC": "cpu B"}),
+    ...        "rows": [{"method": "BC", "label": "BC"}], "results": {"BC": {}}}
+    >>> merged = merge_comparisons(old, new)
+    >>> [r["label"] for r in merged["rows"]], merged["meta"]["machines"]
+    (['HDT', 'BC'], {'HDT': 'cpu A', 'BC': 'cpu B'})
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from torchrl_hdt.io import read_json, write_json, write_text
+from torchrl_hdt.train.figures import plot_curves, plot_per_task
+from torchrl_hdt.train.runner import TaskResult
+from torchrl_hdt.train.tables import markdown_per_task, markdown_table, per_task
+
+__all__ = ["merge_comparisons", "labels", "write_comparison", "update_comparison"]
+
+#: what a comparison is of: only comparisons that agree on these merge
+IDENTITY = ("suite", "observation", "scale", "split")
+#: per-method dictionaries of ``meta`` (merged by label)
+PER_METHOD = ("train_tasks_evaluated", "wall_time_s", "adaptation_seconds", "machines")
+
+
+def labels(comparison: dict) -> list[str]:
+    """The rows' labels (rows written before labels were stored: the results' keys, in order)."""
+    return [row.get("label", label) for row, label in zip(comparison["rows"], comparison["results"])]
+
+
+def merge_comparisons(old: dict, new: dict) -> dict:
+    """``new`` over ``old``: rows, results and per-method metadata replaced by label, the rest of
+    ``old`` kept (in its order, new labels after it)."""
+    for key in IDENTITY:
+        if old["meta"].get(key) != new["meta"].get(key):
+            raise ValueError(f"cannot merge a comparison of {key}={old['meta'].get(key)!r} with one of "
+                             f"{key}={new['meta'].get(key)!r}")
+    rows = {label: {**row, "label": label} for label, row in zip(labels(old), old["rows"])}
+    rows.update({label: {**row, "label": label} for label, row in zip(labels(new), new["rows"])})
+    old_meta, new_meta = _per_method(old), _per_method(new)
+    meta = {**old_meta, **new_meta}
+    for key in PER_METHOD:
+        meta[key] = {**old_meta.get(key, {}), **new_meta.get(key, {})}
+    meta["tasks"] = list(dict.fromkeys([*old_meta.get("tasks", []), *new_meta.get("tasks", [])]))
+    meta["tsne"] = new_meta.get("tsne") or old_meta.get("tsne")
+    results = {**old["results"], **new["results"]}
+    return {"meta": meta, "rows": list(rows.values()), "results": {label: results[label] for label in rows}}
+
+
+def _per_method(comparison: dict) -> dict:
+    """``meta`` with every :data:`PER_METHOD` entry a dictionary by label (comparisons stored
+    before had one ``machine`` and one ``train_tasks_evaluated`` list for the run's every method)."""
+    meta = dict(comparison["meta"])
+    if "machines" not in meta and "machine" in meta:
+        meta["machines"] = meta["machine"]
+    for key in PER_METHOD:
+        if key in meta and not isinstance(meta[key], dict):
+            meta[key] = {label: meta[key] for label in labels(comparison)}
+    return meta
+
+
+def _task_results(comparison: dict, setting: str) -> dict[str, list[TaskResult]]:
+    return {label: [TaskResult(**r) for r in comparison["results"][label][setting]]
+            for label in labels(comparison) if comparison["results"][label].get(setting)}
+
+
+def _provenance(meta: dict) -> str:
+    by_machine: dict[str, list[str]] = {}
+    for label, machine in meta.get("machines", {}).items():
+        by_machine.setdefault(machine, []).append(label)
+    machines = (next(iter(by_machine)) if len(by_machine) == 1 else
+                "; ".join(f"{', '.join(ls)}: {m}" for m, ls in by_machine.items()))
+    return (f"{machines}; wall time of the run that measured each method (s): {meta.get('wall_time_s', {})}; "
+            f"adaptation time, summed over every (task, seed) result whenever it ran (s): "
+            f"{meta.get('adaptation_seconds', {})}")
+
+
+def write_comparison(comparison: dict, directory: str | Path, stem: str = "", tsne: str | Path | None = None) -> str:
+    """Writes the comparison, its markdown tables and its figures into ``directory`` (names
+    ``results.json``, ``table.md``, ``lfo_success_vs_episodes.png``...; with ``stem``:
+    ``<stem>.json``, ``<stem>.md``, ``<stem>-lfo_success_vs_episodes.png``...), ``tsne`` (a
+    figure already drawn) copied beside them; returns the markdown."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+
+    def path(name: str, ext: str) -> Path:
+        return directory / (f"{stem}-{name}{ext}" if stem else f"{name}{ext}")
+
+    meta = comparison["meta"]
+    seeds = sorted({s for row in comparison["rows"] for s in row.get("seeds") or []})
+    title = f"{meta['suite']}-{meta['observation']}-{meta['scale']}, {meta['split']} tasks, seeds {seeds}"
+    lfo, il = _task_results(comparison, "meta-lfo"), _task_results(comparison, "meta-il")
+    tables = {label: per_task(rs) for label, rs in lfo.items()}
+    if lfo:
+        plot_curves(lfo, path("lfo_success_vs_episodes", ".png"), f"meta-LfO: {title}")
+        plot_per_task(tables, path("lfo_per_task", ".png"), f"meta-LfO per task: {title}")
+    if any(len(r.curve) > 2 for rs in il.values() for r in rs):  # updates between before and after
+        plot_curves(il, path("il_success_vs_updates", ".png"), f"meta-IL: {title}",
+                    "adapter updates on the demonstration", "greedy success rate")
+    if tsne is not None and Path(tsne).is_file() and Path(tsne) != path("tsne_adapters", ".png"):
+        shutil.copyfile(tsne, path("tsne_adapters", ".png"))
+    text = (f"# {title}\n\n{_provenance(meta)}\n\n{markdown_table(comparison['rows'])}\n\n"
+            f"Per task, meta-LfO: success before → after (data efficiency)\n\n{markdown_per_task(tables)}\n")
+    write_json(path("results", ".json") if not stem else directory / f"{stem}.json",
+               {**comparison, "per_task": tables})
+    write_text(path("table", ".md") if not stem else directory / f"{stem}.md", text)
+    return text
+
+
+def update_comparison(new: dict, directory: str | Path, stem: str = "", tsne: str | Path | None = None) -> tuple[dict, str]:
+    """Merges ``new`` into the comparison stored in ``directory`` (if any) and writes it back:
+    ``(merged, markdown)``."""
+    stored = Path(directory) / (f"{stem}.json" if stem else "results.json")
+    remedy = f"remove it to start the table afresh (rm {stored})"
+    merged = merge_comparisons(read_json(stored, remedy), new) if stored.is_file() else new
+    return merged, write_comparison(merged, directory, stem, tsne)
