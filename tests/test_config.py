@@ -61,7 +61,7 @@ def test_nested_presets_equal_the_flat_ones_field_by_field(name):
 def test_every_nested_field_is_accounted_for():
     leaves = {f"{k}.{kk}" if isinstance(v, dict) else k for k, v in PipelineConfig().to_dict().items()
               for kk in (v if isinstance(v, dict) else [None])}
-    assert leaves - set(FLAT.values()) == {"il.lr", "log.logger", "log.videos"}
+    assert leaves - set(FLAT.values()) == {"il.lr", "log.logger", "log.videos", "lfo.collector_workers"}
 
 
 def test_paper_preset_is_the_papers_budget():
@@ -107,3 +107,9 @@ def test_from_dict_round_trips_and_builds_a_spec():
     assert again == cfg and isinstance(again.model, HDTSpec) and again.model_name == "mine"
     assert get_training_preset("small").model_name == "hdt-small"
     assert set(LOGGERS) == {"csv", "tensorboard", "wandb", "mlflow"}
+
+
+def test_ml45_cpu_preset_is_the_small_one_with_ten_times_the_dt_updates():
+    small, ml45 = TRAINING_PRESETS["small"], get_training_preset("ml45-cpu")
+    assert ml45.offline.pretrain_iterations == 10 * small.offline.pretrain_iterations
+    assert ml45.replace(offline={"pretrain_iterations": small.offline.pretrain_iterations}) == small

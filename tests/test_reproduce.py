@@ -94,3 +94,13 @@ def test_a_second_process_on_the_run_directory_refuses_at_once(tmp_path):
         proc = reproduce(tmp_path)
     assert proc.returncode != 0
     assert "in use by PID" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_the_ml45_cpu_scale_plans_its_own_run_directory(tmp_path):
+    """--scale ml45-cpu: the preset of that name, the small models, its own run directory."""
+    from torchrl_hdt.reproduce import parse_args, plan
+
+    p = plan(parse_args(["--suite", "metaworld-ml45", "--scale", "ml45-cpu", "--run-dir", str(tmp_path)]))
+    assert p.base.offline.pretrain_iterations == 400 and p.base.model == "hdt-small"
+    assert p.root.name == "metaworld-ml45-goal-hidden-ml45-cpu" and len(p.tasks) == 5
+    assert not any(tmp_path.iterdir())  # planning writes nothing

@@ -305,10 +305,14 @@ TRAINING_PRESETS: dict[str, PipelineConfig] = {
         lfo=LfOConfig(iterations=2, episodes_per_iteration=2, updates_per_iteration=2, batch_size=4),
         eval=EvalConfig(episodes=2)),
 }
+# Meta-World ML45 on a 2-core CPU: the small preset with 10x its DT updates, the scaling study's
+# choice (README, "Meta-World ML45 on a CPU"); about 70 minutes of pre-training on one core
+TRAINING_PRESETS["ml45-cpu"] = TRAINING_PRESETS["small"].replace(offline={"pretrain_iterations": 400})
 
 
 def get_training_preset(name: str) -> PipelineConfig:
-    """A training preset by name: ``paper``, ``small`` (2-core CPU) or ``tiny`` (seconds, tests)."""
+    """A training preset by name: ``paper``, ``small`` (2-core CPU), ``ml45-cpu`` (Meta-World ML45
+    on a 2-core CPU) or ``tiny`` (seconds, tests)."""
     if name not in TRAINING_PRESETS:
         raise ValueError(f"unknown training preset {name!r}; available: {', '.join(TRAINING_PRESETS)}")
     return TRAINING_PRESETS[name]

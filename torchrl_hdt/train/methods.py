@@ -30,7 +30,7 @@ from torchrl_hdt.baselines.specs import ALGORITHMS
 __all__ = ["Method", "METHODS", "ABLATIONS", "BASELINES", "KINDS", "SCALES", "get_method"]
 
 #: reproduction scales: the training preset of the same name, and the model size column below
-SCALES = ("tiny", "small", "paper")
+SCALES = ("tiny", "small", "ml45-cpu", "paper")
 #: how a method is trained and adapted: "dt" (a DT-based model: torchrl_hdt.train.pipeline.run_offline
 #: and torchrl_hdt.train.adapt), "baseline" (an offline-RL agent: torchrl_hdt.baselines) or "simpl"
 #: (SiMPL: torchrl_hdt.baselines.simpl)
