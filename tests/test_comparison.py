@@ -78,3 +78,19 @@ def test_update_merges_into_what_the_directory_holds(tmp_path):
     (tmp_path / "results.json").write_text("{not json")
     with pytest.raises(ValueError, match="rm "):
         update_comparison(comparison({"BC": 0.7}, "cpu B"), tmp_path)
+
+
+def test_a_run_of_other_settings_joins_the_methods_row():
+    """--settings meta-lfo after --settings meta-il: one row with both columns, recomputed."""
+    both = comparison({"HDT": 0.5}, "cpu A")
+    il_only, lfo_only = json.loads(json.dumps(both)), json.loads(json.dumps(both))
+    del il_only["results"]["HDT"]["meta-lfo"]
+    lfo_only["results"]["HDT"]["meta-il"] = []  # the setting did not run
+    for part in (il_only, lfo_only):
+        part["rows"] = [{**summarize_row({k: [TaskResult(**r) for r in v] for k, v in part["results"]["HDT"].items()},
+                                         method="HDT", rule="reward", **META), "label": "HDT"}]
+    assert il_only["rows"][0]["meta_lfo"] is None and lfo_only["rows"][0]["meta_il"] is None
+    merged = merge_comparisons(il_only, lfo_only)
+    assert merged["rows"][0]["meta_il"] == 0.5 and merged["rows"][0]["meta_lfo"] == 0.5
+    assert {k: merged["rows"][0][k] for k in ("meta_il", "meta_lfo", "no_ft")} == \
+        {k: both["rows"][0][k] for k in ("meta_il", "meta_lfo", "no_ft")}

@@ -4,9 +4,10 @@ and rendered as the tables and figures.
 A comparison is ``{"meta": ..., "rows": [...], "per_task": {...}, "results": {label: {setting:
 [TaskResult dicts]}}}`` for one (suite, observation, scale, split). Running
 ``python -m torchrl_hdt.reproduce --methods bc`` after ``--methods hdt`` on the same run directory
-(or with ``--docs`` into ``docs/results/reproduce/``) gives one table with both: a method's row and
-results, by its label, are replaced by the newer run's, the others kept, and each row keeps the
-machine, wall time and seeds it was measured with.
+(or with ``--docs`` into ``docs/results/reproduce/``) gives one table with both: a method's results,
+by its label and setting, are replaced by the newer run's, the others kept (``--settings meta-lfo``
+after ``--settings meta-il`` gives one row with both), and each row keeps the machine, wall time
+and seeds it was measured with.
 
 Examples:
     >>> old = {"meta": {"suite": "pointmaze", "observation": "goal-observable", "scale": "tiny",
@@ -26,12 +27,14 @@ from pathlib import Path
 from torchrl_hdt.io import read_json, write_json, write_text
 from torchrl_hdt.train.figures import plot_curves, plot_per_task
 from torchrl_hdt.train.runner import TaskResult
-from torchrl_hdt.train.tables import markdown_per_task, markdown_table, per_task
+from torchrl_hdt.train.tables import markdown_per_task, markdown_table, per_task, summarize_row
 
 __all__ = ["merge_comparisons", "labels", "write_comparison", "update_comparison"]
 
 #: what a comparison is of: only comparisons that agree on these merge
 IDENTITY = ("suite", "observation", "scale", "split")
+#: what a row says of itself besides its results (kept from the newer run when rows merge)
+ROW_LABELS = ("suite", "observation", "scale", "method", "rule", "split", "finetuned", "finetuned_percent")
 #: per-method dictionaries of ``meta`` (merged by label)
 PER_METHOD = ("train_tasks_evaluated", "wall_time_s", "adaptation_seconds", "machines")
 
@@ -49,14 +52,19 @@ def merge_comparisons(old: dict, new: dict) -> dict:
             raise ValueError(f"cannot merge a comparison of {key}={old['meta'].get(key)!r} with one of "
                              f"{key}={new['meta'].get(key)!r}")
     rows = {label: {**row, "label": label} for label, row in zip(labels(old), old["rows"])}
-    rows.update({label: {**row, "label": label} for label, row in zip(labels(new), new["rows"])})
+    results = dict(old["results"])
+    for label, row in zip(labels(new), new["rows"]):
+        # per setting: a run of some settings (--settings meta-lfo) keeps the others' results
+        ran = {k: v for k, v in new["results"][label].items() if v}
+        results[label] = {**results.get(label, {}), **ran} if label in rows else new["results"][label]
+        rows[label] = {**summarize_row({k: [TaskResult(**r) for r in v] for k, v in results[label].items()},
+                                       **{k: row.get(k) for k in ROW_LABELS}), "label": label}
     old_meta, new_meta = _per_method(old), _per_method(new)
     meta = {**old_meta, **new_meta}
     for key in PER_METHOD:
         meta[key] = {**old_meta.get(key, {}), **new_meta.get(key, {})}
     meta["tasks"] = list(dict.fromkeys([*old_meta.get("tasks", []), *new_meta.get("tasks", [])]))
     meta["tsne"] = new_meta.get("tsne") or old_meta.get("tsne")
-    results = {**old["results"], **new["results"]}
     return {"meta": meta, "rows": list(rows.values()), "results": {label: results[label] for label in rows}}
 
 
