@@ -50,7 +50,7 @@ from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.record.loggers import make_logger
 from torchrl_hdt.train.adapt import demo_without_actions
-from torchrl_hdt.train.comparison import update_comparison
+from torchrl_hdt.train.comparison import IDENTITY, update_comparison
 from torchrl_hdt.train.compose import compose_pipeline
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import is_main
@@ -223,7 +223,7 @@ def _compare(args, p: Plan) -> dict:
                 results["meta-lfo"] = run("meta-lfo", tasks, args.seeds, c=cfg.replace(lfo=rule_settings(rule, cfg.lfo.episodes_per_iteration)))
                 spent.append(results["meta-lfo"])
             label = method.label + (f" [{rule}]" if rule and len(rules) > 1 else "")
-            rows.append(summarize_row(results, rule=rule, **labels))
+            rows.append({**summarize_row(results, rule=rule, **labels), "label": label})
             raw[label] = {k: [r.to_dict() for r in v] for k, v in results.items()}
         if tsne is None and method.name == "hdt" and off.hypernet is not None and method.init == "hypernet" \
                 and is_main():
@@ -243,8 +243,6 @@ def _compare(args, p: Plan) -> dict:
             "machine": machine_summary(), "machines": {label: machine_summary() for label in raw},
             "torch_threads": torch.get_num_threads(), "wall_time_s": timing, "adaptation_seconds": adapt_seconds,
             "tsne": tsne}
-    for row, label in zip(rows, raw):
-        row["label"] = label
     # earlier runs of other methods on this run directory stay in its table (a method's row is replaced)
     tsne_figure = out / "tsne_adapters.png"
     result, text = update_comparison({"meta": meta, "rows": rows, "results": raw}, out)
@@ -286,7 +284,7 @@ def main(argv=None) -> None:
             return
         tables: dict[tuple, list[dict]] = {}  # one table per stored comparison
         for row in rows:
-            tables.setdefault(tuple(row[k] for k in ("suite", "observation", "scale", "split")), []).append(row)
+            tables.setdefault(tuple(row[k] for k in IDENTITY), []).append(row)
         for (suite, observation, scale, split), group in tables.items():
             print(f"## {suite}, {observation}, {scale} scale, {split} tasks\n\n{markdown_table(group)}\n")
         return

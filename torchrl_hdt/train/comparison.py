@@ -96,6 +96,12 @@ def _provenance(meta: dict) -> str:
             f"{meta.get('adaptation_seconds', {})}")
 
 
+def _stored(directory: Path, stem: str) -> tuple[Path, Path]:
+    """The comparison's JSON and markdown files in ``directory``."""
+    return ((directory / f"{stem}.json", directory / f"{stem}.md") if stem
+            else (directory / "results.json", directory / "table.md"))
+
+
 def write_comparison(comparison: dict, directory: str | Path, stem: str = "", tsne: str | Path | None = None) -> str:
     """Writes the comparison, its markdown tables and its figures into ``directory`` (names
     ``results.json``, ``table.md``, ``lfo_success_vs_episodes.png``...; with ``stem``:
@@ -122,16 +128,16 @@ def write_comparison(comparison: dict, directory: str | Path, stem: str = "", ts
         shutil.copyfile(tsne, path("tsne_adapters", ".png"))
     text = (f"# {title}\n\n{_provenance(meta)}\n\n{markdown_table(comparison['rows'])}\n\n"
             f"Per task, meta-LfO: success before → after (data efficiency)\n\n{markdown_per_task(tables)}\n")
-    write_json(path("results", ".json") if not stem else directory / f"{stem}.json",
-               {**comparison, "per_task": tables})
-    write_text(path("table", ".md") if not stem else directory / f"{stem}.md", text)
+    json_path, md_path = _stored(directory, stem)
+    write_json(json_path, {**comparison, "per_task": tables})
+    write_text(md_path, text)
     return text
 
 
 def update_comparison(new: dict, directory: str | Path, stem: str = "", tsne: str | Path | None = None) -> tuple[dict, str]:
     """Merges ``new`` into the comparison stored in ``directory`` (if any) and writes it back:
     ``(merged, markdown)``."""
-    stored = Path(directory) / (f"{stem}.json" if stem else "results.json")
+    stored = _stored(Path(directory), stem)[0]
     remedy = f"remove it to start the table afresh (rm {stored})"
     merged = merge_comparisons(read_json(stored, remedy), new) if stored.is_file() else new
     return merged, write_comparison(merged, directory, stem, tsne)
