@@ -6,9 +6,10 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_hdt.baselines.simpl import (HighLevelLearner, expert_transitions, high_level_transitions,
-                                         regularised, run_simpl_offline, sample_windows, with_task_embedding)
+                                         run_simpl_offline, sample_windows, set_regulariser, with_task_embedding)
 from torchrl_hdt.baselines.simpl_adapt import SimplAdaptation
-from torchrl_hdt.baselines.simpl_networks import SkillModel, SkillPolicy, TaskEncoder, make_high_level_actor
+from torchrl_hdt.baselines.simpl_networks import (RegularisedNormal, SkillModel, SkillPolicy, TaskEncoder,
+                                                  make_high_level_actor, skill_params)
 from torchrl_hdt.baselines.simpl_specs import SimplSpec, get_simpl_preset
 from torchrl_hdt.collectors.online import make_rollout_env
 from torchrl_hdt.train import get_training_preset
@@ -22,24 +23,26 @@ SPEC = SimplSpec(horizon=4, skill_dim=3, task_dim=2, hidden=(32,), batch_size=32
                  context_size=4, updates_per_iteration=3)
 
 
-def transitions(n=64, spec=SPEC):
+def transitions(n=64, spec=SPEC, regulariser_loc=0.0):
     g = torch.Generator().manual_seed(0)
-    return TensorDict({"observation": torch.randn(n, OBS, generator=g),
+    data = TensorDict({"observation": torch.randn(n, OBS, generator=g),
                        "action": torch.randn(n, spec.skill_dim, generator=g),
                        ("next", "observation"): torch.randn(n, OBS, generator=g),
                        ("next", "reward"): torch.rand(n, 1, generator=g),
                        ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
-                       ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
-                       "regulariser_log_prob": torch.randn(n, 1, generator=g)}, [n])
+                       ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool)}, [n])
+    return set_regulariser(data, lambda s: (torch.full((len(s), spec.skill_dim), regulariser_loc),
+                                            torch.full((len(s), spec.skill_dim), 0.5)))
 
 
 def test_the_preset_and_bad_settings():
     spec = get_simpl_preset("simpl")
     assert (spec.horizon, spec.skill_dim, spec.task_dim, spec.finetune_lr) == (10, 10, 5, 5e-5)
+    assert (spec.target_kl, spec.finetune_target_kl) == (0.5, 1.0)  # SiMPL's maze settings
     with pytest.raises(ValueError, match="unknown SiMPL preset 'spirl'; available: simpl"):
         get_simpl_preset("spirl")
     for bad, match in ((dict(horizon=0), "horizon"), (dict(hidden=()), "hidden"), (dict(finetune_lr=0.0), "lr"),
-                       (dict(tau=0.0), "tau")):
+                       (dict(tau=0.0), "tau"), (dict(target_kl=0.0), "target_kl")):
         with pytest.raises(ValueError, match=match):
             SimplSpec(**bad)
     with pytest.raises(ValueError, match="alpha > 0"):
@@ -69,13 +72,49 @@ def test_the_skill_losses_fall_on_a_fixed_batch():
 
 
 def test_the_high_level_critic_loss_falls_on_a_fixed_batch():
-    learner, data = HighLevelLearner(SPEC, OBS, lr=1e-3), transitions()
-    batch = regularised(with_task_embedding(data, torch.zeros(SPEC.task_dim)), SPEC.alpha)
+    learner = HighLevelLearner(SPEC, OBS, lr=1e-3)
+    batch = with_task_embedding(transitions(), torch.zeros(SPEC.task_dim))
     first = learner.update(batch.clone())
     for _ in range(100):
         last = learner.update(batch.clone())
     assert last["loss_qvalue"] < first["loss_qvalue"]
-    assert torch.allclose(batch["next", "reward"], data["next", "reward"] + SPEC.alpha * data["regulariser_log_prob"])
+
+
+def test_the_regularised_policy_scores_its_skills_against_the_regulariser():
+    loc, scale, r_loc, r_scale = torch.randn(5, 3), torch.rand(5, 3) + 0.1, torch.randn(5, 3), torch.rand(5, 3) + 0.1
+    pi, z = RegularisedNormal(loc, scale, r_loc, r_scale), torch.randn(5, 3)
+    expected = (torch.distributions.Normal(loc, scale).log_prob(z) - torch.distributions.Normal(r_loc, r_scale).log_prob(z))
+    assert torch.allclose(pi.log_prob(z), expected.sum(-1), atol=1e-5)
+    # its mean over pi's samples is KL(pi || q), SACLoss's "entropy" term turned into SiMPL's penalty
+    kl = torch.distributions.kl_divergence(torch.distributions.Normal(loc, scale),
+                                           torch.distributions.Normal(r_loc, r_scale)).sum(-1)
+    assert torch.allclose(pi.log_prob(pi.sample((20000,))).mean(0), kl, rtol=0.1, atol=0.1)
+
+
+def test_the_kl_penalty_pulls_the_policy_to_the_regulariser_and_keeps_its_scale_bounded():
+    """Without a reward to follow, SACLoss with the regulariser moves pi onto q (loc 2, scale 0.5),
+    where the plain entropy bonus of an unbounded Gaussian would grow its scale without end: what
+    made SiMPL's meta-training critic diverge (loss 1e18 in 4 iterations) before."""
+    learner = HighLevelLearner(SimplSpec(hidden=(32,), skill_dim=3, task_dim=2, alpha=1.0, target_kl=None), OBS,
+                               lr=3e-3)
+    batch = with_task_embedding(transitions(regulariser_loc=2.0), torch.zeros(2))
+    batch["next", "reward"].zero_()
+    for _ in range(300):
+        out = learner.update(batch.clone())
+    loc, scale = skill_params(learner.actor, batch["observation"], torch.zeros(2))
+    assert (loc.mean() - 2.0).abs() < 0.5 and (scale.mean() - 0.5).abs() < 0.25, (loc.mean(), scale.mean())
+    assert abs(out["loss_qvalue"]) < 10 and out["alpha"] == pytest.approx(1.0)  # fixed
+
+
+def test_alpha_is_tuned_to_the_target_kl():
+    """SiMPL's auto-tuned regulariser weight, through SACLoss's temperature loss: far from the
+    regulariser (KL above the target) alpha rises, and the KL falls towards the target."""
+    learner = HighLevelLearner(SimplSpec(hidden=(32,), skill_dim=3, task_dim=2, target_kl=0.5), OBS, lr=3e-3)
+    batch = with_task_embedding(transitions(regulariser_loc=3.0), torch.zeros(2))
+    first = learner.update(batch.clone())
+    for _ in range(200):
+        last = learner.update(batch.clone())
+    assert first["kl"] > 5 and last["alpha"] > 1.1 * first["alpha"] and last["kl"] < 0.3 * first["kl"], (first, last)
 
 
 def test_the_task_encoder_learns_through_the_critic_only():
@@ -196,3 +235,17 @@ def test_the_runner_adapts_simpl_in_meta_lfo_only(simpl, tmp_path):
         run_adaptation(off, CFG, "meta-il", [TASK], [0], tmp_path / "il", progress=False)
     assert get_method("simpl").adapts == ("meta-lfo",)
 
+
+
+def test_meta_training_starts_the_policy_at_the_skill_prior():
+    """SiMPL's meta-policy starts as the prior (zero KL): the policy's first skills are the prior's,
+    whatever the task embedding, so the critic first meets the data's skills."""
+    skills = SkillModel(OBS, ACT, horizon=4, skill_dim=SPEC.skill_dim, hidden=SPEC.hidden)
+    learner = HighLevelLearner(SPEC, OBS, prior=skills.prior)
+    s = torch.randn(16, OBS)
+    for e in (torch.zeros(SPEC.task_dim), torch.randn(SPEC.task_dim) * 5):
+        loc, scale = skill_params(learner.actor, s, e)
+        prior = skills.prior_dist(s)
+        assert torch.allclose(loc, prior.loc, atol=1e-6) and torch.allclose(scale, prior.scale, atol=1e-6)
+    with pytest.raises(ValueError, match="differ in their layers"):
+        HighLevelLearner(SPEC, OBS, prior=SkillModel(OBS, ACT, 4, SPEC.skill_dim, (16, 16)).prior)

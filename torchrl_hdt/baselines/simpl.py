@@ -10,18 +10,23 @@ the training tasks' expert data.
    one per step ``t``. Each update draws, per training task, a context of ``spec.context_size``
    transitions that the task encoder turns into ``e`` (a sample of its posterior, KL to
    ``N(0, I)`` weighted ``spec.task_kl``, PEARL's) and ``spec.batch_per_task`` transitions for
-   TorchRL's ``SACLoss`` on ``pi(z | s, e)`` and ``Q(s, e, z)``. The skill prior regularises the
-   policy as SiMPL's meta-training objective ``Q - alpha KL(pi(z | s, e) || p(z | s))`` does: the
-   reward carries ``alpha log p(z | s)`` and ``SACLoss``'s entropy term (fixed ``alpha``) the
-   ``- alpha log pi``, which together give that KL (:func:`regularised`).
+   TorchRL's ``SACLoss`` on ``pi(z | s, e)`` (started at the skill prior, as SiMPL's residual
+   policy starts) and ``Q(s, e, z)``. The skill prior regularises the
+   policy as SiMPL's meta-training objective ``Q - alpha KL(pi(z | s, e) || p(z | s))`` does:
+   every transition carries the prior's ``(loc, scale)`` at both of its states
+   (:func:`set_regulariser`), and the actor's distribution scores its skills against it
+   (:class:`~torchrl_hdt.baselines.simpl_networks.RegularisedNormal`), so ``SACLoss``'s entropy
+   term (fixed ``alpha``) is that KL, in the actor loss and in the critic's target.
 
 **What is scaled down, and why.** SiMPL meta-trains online, collecting with its policy on every
 training task (millions of env steps); here meta-training is offline, on the same expert data and
 training tasks HDT and the other baselines learn from (a KL-regularised, BRAC-style offline
 actor-critic): the CPU budget of the reproduction has no room for online meta-training, and every
-method then sees the same data. The networks are MLPs (SiMPL: an LSTM skill encoder and a set
-transformer task encoder), ``alpha`` is fixed (SiMPL tunes it to a target KL), and the sizes are
-the preset's (:mod:`~torchrl_hdt.baselines.simpl_specs`). Online fine-tuning on each test task is
+method then sees the same data. Offline, the KL to the skill prior is what keeps the critic on the
+skills the data hold: ``alpha`` is tuned to SiMPL's target KL (``spec.target_kl``; a fixed small
+``alpha`` let the policy leave the prior and the critic diverge, to 1e11 in 15 iterations on
+PointMaze). The networks are MLPs (SiMPL: an LSTM skill encoder and a set transformer task
+encoder), and the sizes are the preset's (:mod:`~torchrl_hdt.baselines.simpl_specs`). Online fine-tuning on each test task is
 :mod:`~torchrl_hdt.baselines.simpl_adapt`.
 
 Both stages are resumable :class:`~torchrl_hdt.train.stage.Stage` s in
@@ -39,9 +44,9 @@ from torchrl.data import Unbounded
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from torchrl_hdt.baselines.offline import expert_data, training_stats
-from torchrl_hdt.baselines.simpl_networks import (POLICY_TASK_KEY, TASK_KEY, SkillModel, TaskEncoder,
-                                                  make_high_level_actor, make_high_level_qvalue,
-                                                  set_observation_stats)
+from torchrl_hdt.baselines.simpl_networks import (POLICY_TASK_KEY, REGULARISER_KEYS, TASK_KEY, SkillModel,
+                                                  TaskEncoder, make_high_level_actor, make_high_level_qvalue,
+                                                  set_observation_stats, start_at_prior)
 from torchrl_hdt.baselines.simpl_specs import SimplSpec, get_simpl_preset
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.device import resolve_device, to_device
@@ -51,7 +56,7 @@ from torchrl_hdt.train.protocol import settings_key
 from torchrl_hdt.train.stage import Stage
 
 __all__ = ["HighLevelLearner", "SimplOffline", "simpl_key", "run_simpl_offline", "sample_windows",
-           "expert_transitions", "high_level_transitions", "regularised", "with_task_embedding"]
+           "expert_transitions", "high_level_transitions", "set_regulariser", "with_task_embedding"]
 
 
 def sample_windows(episodes: TensorDictBase, horizon: int, n: int) -> TensorDict:
@@ -95,25 +100,28 @@ def high_level_transitions(observation: torch.Tensor, skill: torch.Tensor, rewar
 
 
 @torch.no_grad()
+def set_regulariser(transitions: TensorDictBase, regulariser) -> TensorDictBase:
+    """Sets, in place, the regulariser's ``(loc, scale)`` (:data:`REGULARISER_KEYS`) at both
+    states of high-level ``transitions`` ``[N]``: ``regulariser`` maps states ``[N, obs_dim]`` to
+    them (the skill prior's in meta-training, the frozen meta-trained policy's in fine-tuning)."""
+    for prefix in ((), ("next",)):
+        loc, scale = regulariser(transitions.get(prefix + ("observation",)))
+        for key, value in zip(REGULARISER_KEYS, (loc, scale)):
+            transitions.set(prefix + (key,), value.to(transitions.device))
+    return transitions
+
+
+@torch.no_grad()
 def expert_transitions(skills: SkillModel, episodes: TensorDictBase) -> TensorDict:
     """The high-level transitions of expert episodes ``[E, T]``, one per step, labelled with the
-    skill posterior's mean and carrying the prior's ``"regulariser_log_prob"`` ``log p(z | s)``."""
+    skill posterior's mean and regularised by the skill prior ``p(z | s)``
+    (:func:`set_regulariser`)."""
     h, device = skills.horizon, next(skills.parameters()).device
     action = episodes["action"].float().to(device)
     windows = action.unfold(1, h, 1).transpose(-1, -2)  # [E, T - H + 1, H, act]
     z = skills.encode(windows).cpu()
     out = high_level_transitions(episodes["observation"], z, episodes["next", "reward"], h, stride=1)
-    prior = skills.prior_dist(out["observation"].to(device))
-    out.set("regulariser_log_prob", prior.log_prob(out["action"].to(device)).sum(-1, keepdim=True).cpu())
-    return out
-
-
-def regularised(batch: TensorDictBase, alpha: float) -> TensorDictBase:
-    """``batch`` with ``alpha * regulariser_log_prob`` added to its ``("next", "reward")``: with
-    SACLoss's ``-alpha log pi`` entropy term, the objective ``Q - alpha KL(pi || regulariser)``."""
-    out = batch.clone(False)
-    out.set(("next", "reward"), batch["next", "reward"] + alpha * batch["regulariser_log_prob"])
-    return out
+    return set_regulariser(out, lambda s: skills.prior(s.to(device)))
 
 
 def with_task_embedding(batch: TensorDictBase, embedding: torch.Tensor) -> TensorDictBase:
@@ -127,7 +135,8 @@ def with_task_embedding(batch: TensorDictBase, embedding: torch.Tensor) -> Tenso
 
 
 class HighLevelLearner:
-    """``pi(z | s, e)``, ``Q(s, e, z)``, TorchRL's ``SACLoss`` (fixed ``alpha``, two critics),
+    """``pi(z | s, e)``, ``Q(s, e, z)``, TorchRL's ``SACLoss`` (two critics; ``alpha`` tuned to
+    ``target_kl`` by its temperature loss at ``spec.alpha_lr``, or fixed where that is ``None``),
     an Adam optimiser (over ``extra`` modules too: the task encoder in meta-training) and
     ``SoftUpdate`` targets; ``task_embedding`` is the fixed ``e`` of fine-tuning (saved with it).
 
@@ -138,6 +147,10 @@ class HighLevelLearner:
         lr: the learning rate.
         device: where the networks live.
         extra: other modules trained by the same optimiser.
+        prior: the skill prior ``pi`` starts at (meta-training, :func:`start_at_prior`), or ``None``.
+        target_kl: the KL to the regulariser ``alpha`` is tuned to (SACLoss's
+            ``target_entropy = -target_kl``: its "entropy" is ``-KL`` here); default
+            ``spec.target_kl``.
 
     Examples:
         >>> import torch
@@ -149,26 +162,36 @@ class HighLevelLearner:
         ...                     ("next", "observation"): torch.randn(n, 4), ("next", "reward"): torch.ones(n, 1),
         ...                     ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
         ...                     ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool)}, [n])
+        >>> batch = set_regulariser(batch, lambda s: (torch.zeros(len(s), 3), torch.ones(len(s), 3)))
         >>> sorted(learner.update(with_task_embedding(batch, torch.zeros(2))))
-        ['loss', 'loss_actor', 'loss_qvalue']
+        ['alpha', 'kl', 'loss', 'loss_actor', 'loss_alpha', 'loss_qvalue']
     """
 
     def __init__(self, spec: SimplSpec, obs_dim: int, stats: dict | None = None, lr: float = 3e-4,
-                 device: torch.device | str = "cpu", extra: tuple[nn.Module, ...] = ()):
+                 device: torch.device | str = "cpu", extra: tuple[nn.Module, ...] = (),
+                 prior: nn.Module | None = None, target_kl: float | None | str = "spec"):
         if spec.alpha <= 0:
             raise ValueError(f"SACLoss needs alpha > 0, got {spec.alpha}")
+        target_kl = spec.target_kl if target_kl == "spec" else target_kl
         self.spec, device = spec, torch.device(device)
         self.actor = set_observation_stats(make_high_level_actor(obs_dim, spec.task_dim, spec.skill_dim, spec.hidden),
-                                           stats).to(device)
+                                           stats)
+        if prior is not None:
+            start_at_prior(self.actor, prior)
+        self.actor.to(device)
         qvalue = set_observation_stats(make_high_level_qvalue(obs_dim, spec.task_dim, spec.skill_dim, spec.hidden),
                                        stats).to(device)
-        self.loss = SACLoss(self.actor, qvalue, fixed_alpha=True, alpha_init=spec.alpha,
+        self.loss = SACLoss(self.actor, qvalue, fixed_alpha=target_kl is None, alpha_init=spec.alpha,
+                            target_entropy=0.0 if target_kl is None else -float(target_kl),
                             action_spec=Unbounded(spec.skill_dim), loss_function="l2")
         self.loss.make_value_estimator(gamma=spec.gamma)
         self.loss.to(device)  # SACLoss's own buffers (alpha)
         self.extra = [m.to(device) for m in extra]
-        params = list(self.loss.parameters()) + [p for m in self.extra for p in m.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=lr)
+        alpha = [p for p in self.loss.parameters() if p is self.loss.log_alpha]  # none where alpha is fixed
+        params = [p for p in self.loss.parameters() if p is not self.loss.log_alpha]
+        params += [p for m in self.extra for p in m.parameters()]
+        groups = [{"params": params}] + ([{"params": alpha, "lr": spec.alpha_lr}] if alpha else [])
+        self.optimizer = torch.optim.Adam(groups, lr=lr)
         self.target_updater = SoftUpdate(self.loss, tau=spec.tau)
         self.task_embedding = torch.zeros(spec.task_dim, device=device)
 
@@ -177,13 +200,15 @@ class HighLevelLearner:
         return self.task_embedding.device
 
     def parameters(self) -> list[nn.Parameter]:
-        """What fine-tuning trains: the high-level actor and critics (not the ``extra`` modules)."""
+        """What fine-tuning trains: the high-level actor and critics and ``log alpha`` (not the
+        ``extra`` modules)."""
         extra = {id(p) for m in self.extra for p in m.parameters()}
         return [p for g in self.optimizer.param_groups for p in g["params"] if id(p) not in extra]
 
     def update(self, batch: TensorDictBase, extra_loss: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
         """One Adam step on ``SACLoss`` of ``batch`` (high-level transitions with their task
-        embeddings, on the learner's device) plus ``extra_loss`` terms; returns every term."""
+        embeddings and regulariser, on the learner's device) plus ``extra_loss`` terms; returns
+        every term, ``alpha`` and the policy's ``kl`` to the regulariser (the batch's estimate)."""
         out = self.loss(batch)
         terms = {k: v for k, v in out.items() if k.startswith("loss") and v.requires_grad}
         terms.update(extra_loss or {})
@@ -194,7 +219,8 @@ class HighLevelLearner:
         loss.backward()
         self.optimizer.step()
         self.target_updater.step()
-        return {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in terms.items()}}
+        return {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in terms.items()},
+                "alpha": float(out["alpha"]), "kl": -float(out["entropy"])}
 
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(),
@@ -224,10 +250,11 @@ class SimplOffline:
     key: str = ""
 
     def new_learner(self) -> HighLevelLearner:
-        """A copy of the meta-trained actor and critics (and their targets) to fine-tune, with a
-        fresh Adam at ``spec.finetune_lr``."""
+        """A copy of the meta-trained actor and critics (and their targets, and ``alpha``) to
+        fine-tune, with a fresh Adam at ``spec.finetune_lr``, ``alpha`` tuned to
+        ``spec.finetune_target_kl``."""
         learner = HighLevelLearner(self.spec, self.suite.obs_dim, self.stats, self.spec.finetune_lr,
-                                   self.learner.device)
+                                   self.learner.device, target_kl=self.spec.finetune_target_kl)
         learner.load_state_dict(self.learner.state_dict(), optimizer=False)
         return learner
 
@@ -295,7 +322,7 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
 
     per_task = torch.stack([expert_transitions(skills, dataset.episodes(t).to_tensordict()) for t in train])
     encoder = set_observation_stats(TaskEncoder(suite.obs_dim, spec.skill_dim, spec.task_dim, spec.hidden), stats)
-    learner = HighLevelLearner(spec, suite.obs_dim, stats, spec.meta_lr, device, extra=(encoder,))
+    learner = HighLevelLearner(spec, suite.obs_dim, stats, spec.meta_lr, device, extra=(encoder,), prior=skills.prior)
     n_tasks, n = per_task.shape
     rows = torch.arange(n_tasks).unsqueeze(-1)
 
@@ -308,7 +335,7 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
                                  context["next", "observation"])
             posterior = torch.distributions.Normal(loc, scale)
             kl = torch.distributions.kl_divergence(posterior, torch.distributions.Normal(0.0, 1.0)).sum(-1).mean()
-            batch = regularised(with_task_embedding(batch, posterior.rsample()), spec.alpha).reshape(-1)
+            batch = with_task_embedding(batch, posterior.rsample()).reshape(-1)
             metrics.append(learner.update(batch, {"loss_task_kl": spec.task_kl * kl}))
         return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
 

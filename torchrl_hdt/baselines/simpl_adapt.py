@@ -10,8 +10,8 @@ iteration's high-level transitions, and ``e`` stays fixed. After every iteration
 ``cfg.lfo.updates_per_iteration`` updates of TorchRL's ``SACLoss`` (learning rate
 ``spec.finetune_lr``, the HDT paper's 5e-5) train a copy of the meta-trained actor and critics on
 every online high-level transition so far, regularised towards the frozen meta-trained policy
-``pi_meta(z | s, e)`` (SiMPL's target-task objective: its log-probability in the reward, see
-:func:`~torchrl_hdt.baselines.simpl.regularised`). The skill decoder, skill prior and task encoder
+``pi_meta(z | s, e)`` (SiMPL's target-task objective ``Q - alpha KL(pi || pi_meta)``: the
+transitions carry ``pi_meta``'s Gaussian, :func:`~torchrl_hdt.baselines.simpl.set_regulariser`). The skill decoder, skill prior and task encoder
 are never changed; the demonstration is not read (SiMPL does not use demonstrations).
 
 Exploration is SiMPL's own: skills are sampled from ``pi`` (SAC's stochastic policy), not HDT's
@@ -27,8 +27,8 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_hdt.baselines.simpl import SimplOffline, high_level_transitions, regularised, with_task_embedding
-from torchrl_hdt.baselines.simpl_networks import POLICY_TASK_KEY, SkillPolicy
+from torchrl_hdt.baselines.simpl import SimplOffline, high_level_transitions, set_regulariser, with_task_embedding
+from torchrl_hdt.baselines.simpl_networks import SkillPolicy, skill_params
 from torchrl_hdt.baselines.transitions import transition_buffer
 from torchrl_hdt.collectors.online import make_collector
 from torchrl_hdt.device import to_device
@@ -75,12 +75,10 @@ class SimplAdaptation:
         loc, _ = self.offline.encoder(t["observation"], t["action"], t["next", "reward"], t["next", "observation"])
         self.learner.task_embedding.copy_(loc)
 
-    @torch.no_grad()
-    def _regulariser_log_prob(self, transitions: TensorDictBase) -> torch.Tensor:
-        t = to_device(transitions, self.learner.device)
-        e = self.learner.task_embedding.expand(t.shape[0], -1)
-        dist = self.offline.learner.actor.get_dist(t.select("observation").set(POLICY_TASK_KEY, e))
-        return dist.log_prob(t["action"]).unsqueeze(-1).cpu()
+    def _meta_policy(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The frozen meta-trained policy's Gaussian at the task embedding in use: the regulariser."""
+        return skill_params(self.offline.learner.actor, observation.to(self.learner.device),
+                            self.learner.task_embedding)
 
     def meta_lfo(self, suite: Suite, task, demo: TensorDictBase, cfg: PipelineConfig, directory: str | Path,
                  seed: int = 0, logger=None, progress: bool = True, name: str = "meta_lfo", env=None) -> dict:
@@ -107,13 +105,13 @@ class SimplAdaptation:
             transitions = high_level_transitions(data["observation"], data["skill"], data["next", "reward"], h, h)
             if it == 0:  # SiMPL: e from the first episodes, then fixed
                 self._infer_embedding(transitions)
-            transitions.set("regulariser_log_prob", self._regulariser_log_prob(transitions))
+            set_regulariser(transitions, self._meta_policy)
             buffer.extend(transitions)
             metrics = []
             for _ in range(cfg.lfo.updates_per_iteration):
                 batch = to_device(buffer.sample(), self.learner.device)
                 batch = with_task_embedding(batch, self.learner.task_embedding)
-                metrics.append(self.learner.update(regularised(batch, self.spec.alpha)))
+                metrics.append(self.learner.update(batch))
             losses = {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]} if metrics else {}
             return {"success_rate": None if ok is None else ok.float().mean().item(),
                     "return": data["next", "reward"].sum((-2, -1)).mean().item(), **losses,

@@ -7,8 +7,9 @@
   ``(s, z, R, s')`` into a Gaussian task embedding ``e`` (mean-pooled MLP features, PEARL-style;
   SiMPL's is a set transformer);
 * :func:`make_high_level_actor`, :func:`make_high_level_qvalue`: ``pi(z | s, e)`` (a TorchRL
-  ``ProbabilisticActor`` with an ``IndependentNormal``: skills are unbounded Gaussians, as the
-  prior) and ``Q(s, e, z)``, the networks of TorchRL's ``SACLoss`` (the skill is its ``"action"``);
+  ``ProbabilisticActor`` with a :class:`RegularisedNormal`: skills are unbounded Gaussians, as the
+  prior, scored against a regulariser) and ``Q(s, e, z)``, the networks of TorchRL's ``SACLoss``
+  (the skill is its ``"action"``);
 * :class:`SkillPolicy`: the env policy: every ``H`` steps the high-level policy picks a skill
   (its mean, or a sample where an env explores), and the decoder turns it into actions.
 
@@ -30,14 +31,17 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOpe
 from torchrl_hdt.baselines.networks import NormalizedMLP
 from torchrl_hdt.device import module_device
 
-__all__ = ["SkillModel", "TaskEncoder", "make_high_level_actor", "make_high_level_qvalue", "SkillPolicy",
-           "set_observation_stats", "TASK_KEY", "POLICY_TASK_KEY"]
+__all__ = ["SkillModel", "TaskEncoder", "RegularisedNormal", "make_high_level_actor", "make_high_level_qvalue",
+           "SkillPolicy", "skill_params", "start_at_prior", "set_observation_stats", "TASK_KEY", "POLICY_TASK_KEY", "REGULARISER_KEYS"]
 
 #: the task embedding the critic reads (meta-training: with gradients into the task encoder)
 TASK_KEY = "task_embedding"
 #: the task embedding the actor reads (meta-training: detached, as PEARL trains the encoder
 #: through the critic only)
 POLICY_TASK_KEY = "policy_task_embedding"
+#: the regulariser's Gaussian ``(loc, scale)`` at a state, which the high-level actor's
+#: distribution reads beside its own (:class:`RegularisedNormal`)
+REGULARISER_KEYS = ("regulariser_loc", "regulariser_scale")
 
 
 def set_observation_stats(module: nn.Module, stats: dict | None) -> nn.Module:
@@ -143,23 +147,98 @@ class TaskEncoder(nn.Module):
         return self.head(h.mean(-2))
 
 
+class RegularisedNormal(IndependentNormal):
+    """The high-level policy ``pi = N(loc, scale)`` whose ``log_prob(z)`` is
+    ``log pi(z) - log q(z)``, ``q = N(regulariser_loc, regulariser_scale)``: sampling is ``pi``'s.
+
+    Given to TorchRL's ``SACLoss``, its entropy term ``alpha log pi(z)`` (``z ~ pi``, in the actor
+    loss and the critic's target) becomes the one-sample estimate of ``alpha KL(pi || q)``: the
+    KL-regularised SAC of SPiRL and SiMPL, with ``q`` the skill prior ``p(z | s)`` in
+    meta-training and the frozen meta-trained policy in fine-tuning. The penalty acts on the
+    policy's own skills, where an unbounded Gaussian's plain entropy bonus would grow its scale
+    without end.
+
+    Examples:
+        >>> import torch
+        >>> pi = RegularisedNormal(torch.zeros(3), torch.ones(3), torch.zeros(3), torch.ones(3))
+        >>> float(pi.log_prob(torch.randn(3)))  # pi == q: no penalty
+        0.0
+        >>> far = RegularisedNormal(torch.zeros(3), torch.ones(3), torch.full((3,), 4.0), torch.ones(3))
+        >>> bool(far.log_prob(torch.zeros(3)) > 0)
+        True
+    """
+
+    num_params: int = 4
+
+    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, regulariser_loc: torch.Tensor,
+                 regulariser_scale: torch.Tensor, **kwargs):
+        super().__init__(loc, scale, **kwargs)
+        self.regulariser = Normal(regulariser_loc, regulariser_scale)
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        return super().log_prob(value) - self.regulariser.log_prob(value).sum(-1)
+
+
 def make_high_level_actor(obs_dim: int, task_dim: int, skill_dim: int, hidden: Sequence[int],
                           task_key: str = POLICY_TASK_KEY) -> ProbabilisticActor:
     """``pi(z | s, e)``: ``("observation", task_key) -> "action"`` (the skill), a diagonal
-    Gaussian (``"loc"``, ``"scale"``).
+    Gaussian (``"loc"``, ``"scale"``) scored against the regulariser the tensordict carries
+    (:data:`REGULARISER_KEYS`, :class:`RegularisedNormal`); :func:`skill_params` reads ``pi``
+    alone.
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> actor = make_high_level_actor(4, 2, 3, (16,))
-        >>> td = TensorDict(observation=torch.randn(6, 4), policy_task_embedding=torch.zeros(6, 2), batch_size=[6])
+        >>> td = TensorDict(observation=torch.randn(6, 4), policy_task_embedding=torch.zeros(6, 2),
+        ...                 regulariser_loc=torch.zeros(6, 3), regulariser_scale=torch.ones(6, 3), batch_size=[6])
         >>> actor(td)["action"].shape
+        torch.Size([6, 3])
+        >>> skill_params(actor, torch.randn(6, 4), torch.zeros(2))[0].shape
         torch.Size([6, 3])
     """
     net = NormalizedMLP(obs_dim, task_dim, 2 * skill_dim, hidden, NormalParamExtractor())
     return ProbabilisticActor(TensorDictModule(net, ["observation", task_key], ["loc", "scale"]),
-                              in_keys=["loc", "scale"], spec=Unbounded(skill_dim), distribution_class=IndependentNormal,
-                              return_log_prob=False)
+                              in_keys=["loc", "scale", *REGULARISER_KEYS], spec=Unbounded(skill_dim),
+                              distribution_class=RegularisedNormal, return_log_prob=False)
+
+
+def skill_params(actor: ProbabilisticActor, observation: torch.Tensor,
+                 task_embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``pi(z | s, e)``'s ``(loc, scale)`` for states ``[N, obs_dim]`` and one embedding
+    ``[task_dim]``, on the actor's device (no regulariser needed)."""
+    n = observation.shape[0]
+    td = TensorDict({"observation": observation, POLICY_TASK_KEY: task_embedding.expand(n, -1)}, batch_size=[n])
+    params = actor.get_dist_params(td)
+    return params["loc"], params["scale"]
+
+
+@torch.no_grad()
+def start_at_prior(actor: ProbabilisticActor, prior: NormalizedMLP) -> ProbabilisticActor:
+    """Sets ``pi(z | s, e)``'s weights to the skill prior's, ``e``'s input weights to zero: the
+    policy starts as ``p(z | s)`` for every ``e``, at zero KL, as SiMPL's meta-policy (a residual
+    on the prior) starts. Both networks must have the same hidden sizes.
+
+    Examples:
+        >>> import torch
+        >>> skills = SkillModel(4, 2, horizon=3, skill_dim=5, hidden=(16,))
+        >>> actor = start_at_prior(make_high_level_actor(4, 2, 5, (16,)), skills.prior)
+        >>> s = torch.randn(6, 4)
+        >>> torch.allclose(skill_params(actor, s, torch.randn(2))[0], skills.prior_dist(s).loc)
+        True
+    """
+    net = actor.module[0].module
+    mine = [m for m in net.mlp.modules() if isinstance(m, nn.Linear)]
+    theirs = [m for m in prior.mlp.modules() if isinstance(m, nn.Linear)]
+    if [m.out_features for m in mine] != [m.out_features for m in theirs]:
+        raise ValueError("the high-level actor and the skill prior differ in their layers")
+    for i, (a, b) in enumerate(zip(mine, theirs)):
+        extra = a.in_features - b.in_features
+        a.weight.copy_(torch.cat([b.weight, b.weight.new_zeros(b.out_features, extra)], 1) if i == 0 else b.weight)
+        a.bias.copy_(b.bias)
+    net.obs_loc.copy_(prior.obs_loc)
+    net.obs_scale.copy_(prior.obs_scale)
+    return actor
 
 
 def make_high_level_qvalue(obs_dim: int, task_dim: int, skill_dim: int, hidden: Sequence[int]) -> ValueOperator:
@@ -216,11 +295,10 @@ class SkillPolicy(TensorDictModuleBase):
         new = tensordict.get("step_count").reshape(n).to(device) % self.horizon == 0
         stale = self._skill is None or self._skill.shape[0] != n or self._skill.device != device
         if stale or bool(new.any()):
-            e = self.task_embedding.to(device).expand(n, -1)
-            dist = self.actor.get_dist(TensorDict({"observation": obs, POLICY_TASK_KEY: e}, batch_size=[n]))
-            skill = dist.mean
+            loc, scale = skill_params(self.actor, obs, self.task_embedding.to(device))
+            skill = loc
             if self.explore is not None and bool(self.explore.any()):
-                skill = torch.where(self.explore.to(device).unsqueeze(-1), dist.sample(), skill)
+                skill = torch.where(self.explore.to(device).unsqueeze(-1), Normal(loc, scale).sample(), skill)
             self._skill = skill if stale else torch.where(new.unsqueeze(-1), skill, self._skill)
         action = self.decoder(obs, self._skill)
         tensordict.set("action", action.reshape(*batch, -1).to(env_obs.device))

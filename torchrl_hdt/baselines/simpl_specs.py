@@ -43,7 +43,14 @@ class SimplSpec:
         beta: weight of the skill posterior's KL to ``N(0, I)`` (SPiRL's 5e-4).
         task_kl: weight of the task posterior's KL to ``N(0, I)`` (PEARL's 0.1).
         alpha: weight of the KL regulariser (towards the skill prior in meta-training, towards the
-            meta-trained policy in fine-tuning); fixed (SiMPL tunes it to a target KL).
+            meta-trained policy in fine-tuning): its initial value where a target KL is set,
+            else fixed.
+        target_kl: meta-training's target ``KL(pi || p(z | s))``: ``alpha`` is tuned to it by
+            SACLoss's own temperature loss (SiMPL's maze setting, 0.5); ``None``: ``alpha`` fixed.
+        finetune_target_kl: the same in fine-tuning, ``KL(pi || pi_meta)`` (SiMPL's maze
+            setting, 1.0).
+        alpha_lr: Adam learning rate of ``log alpha`` (SiMPL's is 3e-4 over millions of
+            updates; 10x that here, where meta-training has 1,500 and fine-tuning 100).
         gamma: high-level discount (one high-level step = ``H`` env steps).
         tau: soft target-update rate of the critics.
     """
@@ -62,6 +69,9 @@ class SimplSpec:
     beta: float = 5e-4
     task_kl: float = 0.1
     alpha: float = 0.1
+    target_kl: float | None = 0.5
+    finetune_target_kl: float | None = 1.0
+    alpha_lr: float = 3e-3
     gamma: float = 0.99
     tau: float = 0.005
 
@@ -73,10 +83,12 @@ class SimplSpec:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"hidden must be positive layer sizes, got {self.hidden}")
-        if not (self.skill_lr > 0 and self.meta_lr > 0 and self.finetune_lr > 0):
-            raise ValueError("skill_lr, meta_lr and finetune_lr must be > 0")
+        if not (self.skill_lr > 0 and self.meta_lr > 0 and self.finetune_lr > 0 and self.alpha_lr > 0):
+            raise ValueError("skill_lr, meta_lr, finetune_lr and alpha_lr must be > 0")
         if min(self.beta, self.task_kl, self.alpha) < 0 or not (0 <= self.gamma <= 1 and 0 < self.tau <= 1):
             raise ValueError("beta, task_kl and alpha must be >= 0, gamma in [0, 1] and tau in (0, 1]")
+        if any(k is not None and not k > 0 for k in (self.target_kl, self.finetune_target_kl)):
+            raise ValueError("target_kl and finetune_target_kl must be > 0 or None (a fixed alpha)")
 
 
 SIMPL_PRESETS: dict[str, SimplSpec] = {"simpl": SimplSpec()}
