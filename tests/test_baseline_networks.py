@@ -4,7 +4,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_hdt.baselines.networks import GreedyPolicy, NormalizedMLP, make_actor, make_qvalue, make_value
+from torchrl_hdt.baselines.networks import ACTORS, GreedyPolicy, NormalizedMLP, make_actor, make_qvalue, make_value
 
 
 def td(n=16, obs_dim=4, act_dim=2):
@@ -23,16 +23,39 @@ def test_normalisation_is_applied_before_the_mlp():
         net.set_stats(obs_loc=[0.0] * 2, obs_scale=[1.0, 1.0])
 
 
-@pytest.mark.parametrize("stochastic", [False, True])
-def test_actions_are_bounded(stochastic):
-    actor = make_actor(4, 2, (16,), stochastic)
+@pytest.mark.parametrize("kind", ACTORS)
+def test_actions_are_bounded(kind):
+    actor = make_actor(4, 2, (16,), kind)
+    if kind == "normal":  # samples spread well past the bounds before they are clamped
+        actor.module[0].module.head.log_scale.data.fill_(1.0)
     with set_exploration_type(ExplorationType.RANDOM):
         action = actor(td(512))["action"]
     assert action.shape == (512, 2) and bool((action.abs() <= 1).all())
+    with pytest.raises(ValueError, match="actor must be one of"):
+        make_actor(4, 2, (16,), "beta")
 
 
-def test_greedy_policy_ignores_the_callers_exploration_type():
-    actor = make_actor(4, 2, (16,), stochastic=True)
+def test_iqls_actor_learns_from_actions_at_the_bound():
+    """Expert actions clipped at ±1 (9.5% of PointMaze's): a TanhNormal's log-likelihood there is
+    -28 with a gradient ~80x any other's; IQL's own Gaussian keeps both finite and small."""
+    data = td(64)
+    data["action"][:8] = 1.0
+    grads = {}
+    for kind in ("tanh-normal", "normal"):
+        torch.manual_seed(0)
+        actor = make_actor(4, 2, (16,), kind)
+        log_prob = actor.get_dist(data).log_prob(data["action"])
+        log_prob.mean().backward()
+        grads[kind] = max(p.grad.abs().max() for p in actor.parameters() if p.grad is not None)
+        assert bool(torch.isfinite(log_prob).all())
+        if kind == "normal":
+            assert log_prob.min() > -10
+    assert grads["normal"] < grads["tanh-normal"] / 3, grads
+
+
+@pytest.mark.parametrize("kind", ["tanh-normal", "normal"])
+def test_greedy_policy_ignores_the_callers_exploration_type(kind):
+    actor = make_actor(4, 2, (16,), kind)
     policy, data = GreedyPolicy(actor), td()
     with set_exploration_type(ExplorationType.RANDOM):
         a, b = policy(data.clone())["action"], policy(data.clone())["action"]

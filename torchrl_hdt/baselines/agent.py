@@ -89,7 +89,7 @@ class Agent:
     def __init__(self, spec: BaselineSpec, obs_dim: int, act_dim: int, stats: dict | None = None,
                  device: torch.device | str = "cpu"):
         self.spec, self.device = spec, torch.device(device)
-        self.actor = _with_stats(make_actor(obs_dim, act_dim, spec.hidden, spec.algorithm in ("cql", "iql")),
+        self.actor = _with_stats(make_actor(obs_dim, act_dim, spec.hidden, spec.actor),
                                  stats).to(self.device)
         self.loss = make_loss(spec, self.actor, obs_dim, act_dim, stats, self.device)
         actor_ids = {id(p) for p in self.actor.parameters()}

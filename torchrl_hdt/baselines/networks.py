@@ -2,7 +2,8 @@
 TorchRL actors and value operators.
 
 * :func:`make_actor`: deterministic (BC, TD3+BC: ``tanh`` of an MLP, writes ``"action"``) or a
-  ``ProbabilisticActor`` with a ``TanhNormal`` (CQL, IQL);
+  ``ProbabilisticActor``: a ``TanhNormal`` (CQL, SAC's) or a Gaussian around a ``tanh`` mean with
+  a state-independent scale (IQL's own actor, :class:`TanhMeanScale`);
 * :func:`make_qvalue`: ``Q(observation, action)`` writing ``"state_action_value"``;
 * :func:`make_value`: ``V(observation)`` writing ``"state_value"`` (IQL);
 * :class:`GreedyPolicy`: the env policy of evaluation and online collection (a probabilistic
@@ -21,11 +22,15 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModu
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 
 from torchrl_hdt.device import module_device
 
-__all__ = ["NormalizedMLP", "make_actor", "make_qvalue", "make_value", "GreedyPolicy", "action_spec"]
+__all__ = ["NormalizedMLP", "TanhMeanScale", "make_actor", "make_qvalue", "make_value", "GreedyPolicy", "action_spec",
+           "ACTORS"]
+
+#: the actors :func:`make_actor` builds
+ACTORS = ("deterministic", "tanh-normal", "normal")
 
 
 class NormalizedMLP(nn.Module):
@@ -73,23 +78,53 @@ def action_spec(act_dim: int) -> Bounded:
     return Bounded(-1.0, 1.0, shape=(act_dim,))
 
 
-def make_actor(obs_dim: int, act_dim: int, hidden: Sequence[int], stochastic: bool) -> TensorDictModuleBase:
-    """``"observation" -> "action"``: ``tanh(MLP)`` (deterministic) or a ``TanhNormal``
-    ``ProbabilisticActor`` (``stochastic``, also writing ``"loc"`` and ``"scale"``).
+class TanhMeanScale(nn.Module):
+    """``x -> (tanh(x), exp(log_scale))``: a Gaussian's mean inside ``[-1, 1]`` and one learned,
+    state-independent scale per action dimension (clamped to ``exp([-5, 2])``), IQL's own actor
+    head (its ``tanh_squash_distribution=False``): the log-likelihood of an action at the bound
+    stays finite, where a ``TanhNormal``'s ``atanh(±1)`` makes it -28 and its gradient ~80x
+    any other's (expert actions clipped at ±1 then drive the fit).
+
+    Examples:
+        >>> import torch
+        >>> loc, scale = TanhMeanScale(2)(torch.full((3, 2), 10.0))
+        >>> bool((loc <= 1).all()), scale.shape
+        (True, torch.Size([3, 2]))
+    """
+
+    def __init__(self, act_dim: int):
+        super().__init__()
+        self.log_scale = nn.Parameter(torch.zeros(act_dim))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return x.tanh(), self.log_scale.clamp(-5.0, 2.0).exp().expand_as(x)
+
+
+def make_actor(obs_dim: int, act_dim: int, hidden: Sequence[int], kind: str = "deterministic") -> TensorDictModuleBase:
+    """``"observation" -> "action"``, one of :data:`ACTORS`: ``tanh(MLP)`` (``"deterministic"``),
+    a ``TanhNormal`` (``"tanh-normal"``) or a Gaussian with :class:`TanhMeanScale`'s mean and
+    scale (``"normal"``, its samples clamped into ``[-1, 1]``); the probabilistic ones also
+    write ``"loc"`` and ``"scale"``.
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> actor = make_actor(4, 2, (32,), stochastic=True)
+        >>> actor = make_actor(4, 2, (32,), "tanh-normal")
         >>> actor(TensorDict(observation=torch.randn(3, 4), batch_size=[3]))["action"].shape
         torch.Size([3, 2])
     """
-    if not stochastic:
+    if kind not in ACTORS:
+        raise ValueError(f"actor must be one of {', '.join(ACTORS)}, got {kind!r}")
+    if kind == "deterministic":
         return TensorDictModule(NormalizedMLP(obs_dim, 0, act_dim, hidden, nn.Tanh()), ["observation"], ["action"])
-    net = NormalizedMLP(obs_dim, 0, 2 * act_dim, hidden, NormalParamExtractor())
+    if kind == "tanh-normal":
+        net = NormalizedMLP(obs_dim, 0, 2 * act_dim, hidden, NormalParamExtractor())
+        dist = dict(distribution_class=TanhNormal, distribution_kwargs={"low": -1.0, "high": 1.0})
+    else:
+        net = NormalizedMLP(obs_dim, 0, act_dim, hidden, TanhMeanScale(act_dim))
+        dist = dict(distribution_class=IndependentNormal, safe=True)
     return ProbabilisticActor(TensorDictModule(net, ["observation"], ["loc", "scale"]), in_keys=["loc", "scale"],
-                              spec=action_spec(act_dim), distribution_class=TanhNormal,
-                              distribution_kwargs={"low": -1.0, "high": 1.0}, return_log_prob=False)
+                              spec=action_spec(act_dim), return_log_prob=False, **dist)
 
 
 def make_qvalue(obs_dim: int, act_dim: int, hidden: Sequence[int]) -> ValueOperator:
@@ -112,7 +147,7 @@ class GreedyPolicy(TensorDictModuleBase):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> policy = GreedyPolicy(make_actor(4, 2, (32,), stochastic=True))
+        >>> policy = GreedyPolicy(make_actor(4, 2, (32,), "tanh-normal"))
         >>> td = TensorDict(observation=torch.randn(3, 4), batch_size=[3])
         >>> torch.equal(policy(td.clone())["action"], policy(td.clone())["action"])
         True

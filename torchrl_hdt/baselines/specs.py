@@ -19,6 +19,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from torchrl_hdt.baselines.networks import ACTORS
+
 __all__ = ["ALGORITHMS", "BaselineSpec", "BASELINE_PRESETS", "get_baseline_preset"]
 
 #: the algorithms, and whether the paper's appendix fine-tunes them online (meta-LfO): BC and
@@ -41,6 +43,9 @@ class BaselineSpec:
         gamma: discount.
         tau: soft target-update rate (TD3+BC, CQL, IQL's Q targets).
         loss_kwargs: keyword arguments of the TorchRL loss.
+        actor: the actor's distribution (:data:`~torchrl_hdt.baselines.networks.ACTORS`):
+            ``"deterministic"`` (BC, TD3+BC), ``"tanh-normal"`` (CQL, SAC's) or ``"normal"``
+            (IQL's own: a ``tanh`` mean and a state-independent scale, no squashing).
     """
 
     algorithm: str
@@ -52,12 +57,17 @@ class BaselineSpec:
     gamma: float = 0.99
     tau: float = 0.005
     loss_kwargs: dict = field(default_factory=dict, hash=False)
+    actor: str = "deterministic"
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"hidden must be positive layer sizes, got {self.hidden}")
+        if self.actor not in ACTORS:
+            raise ValueError(f"actor must be one of {', '.join(ACTORS)}, got {self.actor!r}")
+        if self.algorithm in ("cql", "iql") and self.actor == "deterministic":
+            raise ValueError(f"{self.algorithm} needs a probabilistic actor (tanh-normal or normal)")
         if self.batch_size < 1 or self.updates_per_iteration < 1:
             raise ValueError("batch_size and updates_per_iteration must be >= 1")
         if not (self.actor_lr > 0 and self.critic_lr > 0 and 0 <= self.gamma <= 1 and 0 < self.tau <= 1):
@@ -72,8 +82,8 @@ class BaselineSpec:
 BASELINE_PRESETS: dict[str, BaselineSpec] = {
     "bc": BaselineSpec("bc", actor_lr=1e-3),
     "td3bc": BaselineSpec("td3bc", loss_kwargs={"alpha": 2.5, "policy_noise": 0.2, "noise_clip": 0.5}),
-    "cql": BaselineSpec("cql", actor_lr=1e-4, loss_kwargs={"min_q_weight": 5.0, "num_random": 10}),
-    "iql": BaselineSpec("iql", loss_kwargs={"expectile": 0.7, "temperature": 3.0}),
+    "cql": BaselineSpec("cql", actor_lr=1e-4, loss_kwargs={"min_q_weight": 5.0, "num_random": 10}, actor="tanh-normal"),
+    "iql": BaselineSpec("iql", loss_kwargs={"expectile": 0.7, "temperature": 3.0}, actor="normal"),
 }
 
 
