@@ -83,7 +83,8 @@ def test_the_high_level_critic_loss_falls_on_a_fixed_batch():
 def test_the_regularised_policy_scores_its_skills_against_the_regulariser():
     loc, scale, r_loc, r_scale = torch.randn(5, 3), torch.rand(5, 3) + 0.1, torch.randn(5, 3), torch.rand(5, 3) + 0.1
     pi, z = RegularisedNormal(loc, scale, r_loc, r_scale), torch.randn(5, 3)
-    expected = (torch.distributions.Normal(loc, scale).log_prob(z) - torch.distributions.Normal(r_loc, r_scale).log_prob(z))
+    normal = torch.distributions.Normal
+    expected = normal(loc, scale).log_prob(z) - normal(r_loc, r_scale).log_prob(z)
     assert torch.allclose(pi.log_prob(z), expected.sum(-1), atol=1e-5)
     # its mean over pi's samples is KL(pi || q), SACLoss's "entropy" term turned into SiMPL's penalty
     kl = torch.distributions.kl_divergence(torch.distributions.Normal(loc, scale),

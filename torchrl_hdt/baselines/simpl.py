@@ -26,8 +26,8 @@ method then sees the same data. Offline, the KL to the skill prior is what keeps
 skills the data hold: ``alpha`` is tuned to SiMPL's target KL (``spec.target_kl``; a fixed small
 ``alpha`` let the policy leave the prior and the critic diverge, to 1e11 in 15 iterations on
 PointMaze). The networks are MLPs (SiMPL: an LSTM skill encoder and a set transformer task
-encoder), and the sizes are the preset's (:mod:`~torchrl_hdt.baselines.simpl_specs`). Online fine-tuning on each test task is
-:mod:`~torchrl_hdt.baselines.simpl_adapt`.
+encoder), and the sizes are the preset's (:mod:`~torchrl_hdt.baselines.simpl_specs`). Online
+fine-tuning on each test task is :mod:`~torchrl_hdt.baselines.simpl_adapt`.
 
 Both stages are resumable :class:`~torchrl_hdt.train.stage.Stage` s in
 ``<run_dir>/checkpoints/simpl-<key>/`` (:func:`simpl_key`); the models run on ``cfg.device``.

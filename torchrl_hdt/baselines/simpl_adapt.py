@@ -10,9 +10,10 @@ iteration's high-level transitions, and ``e`` stays fixed. After every iteration
 ``cfg.lfo.updates_per_iteration`` updates of TorchRL's ``SACLoss`` (learning rate
 ``spec.finetune_lr``, the HDT paper's 5e-5) train a copy of the meta-trained actor and critics on
 every online high-level transition so far, regularised towards the frozen meta-trained policy
-``pi_meta(z | s, e)`` (SiMPL's target-task objective ``Q - alpha KL(pi || pi_meta)``: the
-transitions carry ``pi_meta``'s Gaussian, :func:`~torchrl_hdt.baselines.simpl.set_regulariser`). The skill decoder, skill prior and task encoder
-are never changed; the demonstration is not read (SiMPL does not use demonstrations).
+``pi_meta(z | s, e)`` (SiMPL's target-task objective ``Q - alpha KL(pi || pi_meta)``, ``alpha``
+tuned to ``spec.finetune_target_kl``: the transitions carry ``pi_meta``'s Gaussian,
+:func:`~torchrl_hdt.baselines.simpl.set_regulariser`). The skill decoder, skill prior and task
+encoder are never changed; the demonstration is not read (SiMPL does not use demonstrations).
 
 Exploration is SiMPL's own: skills are sampled from ``pi`` (SAC's stochastic policy), not HDT's
 ε-greedy actions; the first ``cfg.lfo.greedy_episodes`` envs of every iteration run greedily, as

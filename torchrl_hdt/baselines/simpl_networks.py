@@ -32,7 +32,8 @@ from torchrl_hdt.baselines.networks import NormalizedMLP
 from torchrl_hdt.device import module_device
 
 __all__ = ["SkillModel", "TaskEncoder", "RegularisedNormal", "make_high_level_actor", "make_high_level_qvalue",
-           "SkillPolicy", "skill_params", "start_at_prior", "set_observation_stats", "TASK_KEY", "POLICY_TASK_KEY", "REGULARISER_KEYS"]
+           "SkillPolicy", "skill_params", "start_at_prior", "set_observation_stats", "TASK_KEY", "POLICY_TASK_KEY",
+           "REGULARISER_KEYS"]
 
 #: the task embedding the critic reads (meta-training: with gradients into the task encoder)
 TASK_KEY = "task_embedding"
