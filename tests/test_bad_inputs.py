@@ -238,7 +238,10 @@ def test_second_process_on_a_directory_refuses_at_once(held):
             pass
 
 
-STAGE = """import sys, time, torch
+# the child raises KeyboardInterrupt on SIGINT even where pytest runs as a background job (a shell
+# without job control starts those with SIGINT ignored, and Python then keeps it ignored)
+STAGE = """import signal, sys, time, torch
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from torchrl_hdt.train.pipeline import run_main
 from torchrl_hdt.train.stage import Stage
 def step(it):
