@@ -87,8 +87,7 @@ def test_the_regularised_policy_scores_its_skills_against_the_regulariser():
     expected = normal(loc, scale).log_prob(z) - normal(r_loc, r_scale).log_prob(z)
     assert torch.allclose(pi.log_prob(z), expected.sum(-1), atol=1e-5)
     # its mean over pi's samples is KL(pi || q), SACLoss's "entropy" term turned into SiMPL's penalty
-    kl = torch.distributions.kl_divergence(torch.distributions.Normal(loc, scale),
-                                           torch.distributions.Normal(r_loc, r_scale)).sum(-1)
+    kl = torch.distributions.kl_divergence(normal(loc, scale), normal(r_loc, r_scale)).sum(-1)
     assert torch.allclose(pi.log_prob(pi.sample((20000,))).mean(0), kl, rtol=0.1, atol=0.1)
 
 
@@ -235,7 +234,6 @@ def test_the_runner_adapts_simpl_in_meta_lfo_only(simpl, tmp_path):
     with pytest.raises(ValueError, match="SiMPL has no meta-IL"):
         run_adaptation(off, CFG, "meta-il", [TASK], [0], tmp_path / "il", progress=False)
     assert get_method("simpl").adapts == ("meta-lfo",)
-
 
 
 def test_meta_training_starts_the_policy_at_the_skill_prior():

@@ -16,16 +16,16 @@ the training tasks' expert data.
    every transition carries the prior's ``(loc, scale)`` at both of its states
    (:func:`set_regulariser`), and the actor's distribution scores its skills against it
    (:class:`~torchrl_hdt.baselines.simpl_networks.RegularisedNormal`), so ``SACLoss``'s entropy
-   term (fixed ``alpha``) is that KL, in the actor loss and in the critic's target.
+   term is that KL, in the actor loss and in the critic's target (``alpha`` tuned to
+   ``spec.target_kl``).
 
 **What is scaled down, and why.** SiMPL meta-trains online, collecting with its policy on every
 training task (millions of env steps); here meta-training is offline, on the same expert data and
 training tasks HDT and the other baselines learn from (a KL-regularised, BRAC-style offline
 actor-critic): the CPU budget of the reproduction has no room for online meta-training, and every
 method then sees the same data. Offline, the KL to the skill prior is what keeps the critic on the
-skills the data hold: ``alpha`` is tuned to SiMPL's target KL (``spec.target_kl``; a fixed small
-``alpha`` let the policy leave the prior and the critic diverge, to 1e11 in 15 iterations on
-PointMaze). The networks are MLPs (SiMPL: an LSTM skill encoder and a set transformer task
+skills the data hold: ``alpha`` is tuned to SiMPL's target KL (``spec.target_kl``; with a fixed
+small ``alpha`` the policy left the prior and the critic diverged on PointMaze). The networks are MLPs (SiMPL: an LSTM skill encoder and a set transformer task
 encoder), and the sizes are the preset's (:mod:`~torchrl_hdt.baselines.simpl_specs`). Online
 fine-tuning on each test task is :mod:`~torchrl_hdt.baselines.simpl_adapt`.
 
@@ -34,7 +34,7 @@ Both stages are resumable :class:`~torchrl_hdt.train.stage.Stage` s in
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -136,7 +136,8 @@ def with_task_embedding(batch: TensorDictBase, embedding: torch.Tensor) -> Tenso
 
 class HighLevelLearner:
     """``pi(z | s, e)``, ``Q(s, e, z)``, TorchRL's ``SACLoss`` (two critics; ``alpha`` tuned to
-    ``target_kl`` by its temperature loss at ``spec.alpha_lr``, or fixed where that is ``None``),
+    ``spec.target_kl`` by its temperature loss at ``spec.alpha_lr``, or fixed where that is
+    ``None``; SACLoss's ``target_entropy = -target_kl``: its "entropy" is ``-KL`` here),
     an Adam optimiser (over ``extra`` modules too: the task encoder in meta-training) and
     ``SoftUpdate`` targets; ``task_embedding`` is the fixed ``e`` of fine-tuning (saved with it).
 
@@ -148,9 +149,6 @@ class HighLevelLearner:
         device: where the networks live.
         extra: other modules trained by the same optimiser.
         prior: the skill prior ``pi`` starts at (meta-training, :func:`start_at_prior`), or ``None``.
-        target_kl: the KL to the regulariser ``alpha`` is tuned to (SACLoss's
-            ``target_entropy = -target_kl``: its "entropy" is ``-KL`` here); default
-            ``spec.target_kl``.
 
     Examples:
         >>> import torch
@@ -169,10 +167,9 @@ class HighLevelLearner:
 
     def __init__(self, spec: SimplSpec, obs_dim: int, stats: dict | None = None, lr: float = 3e-4,
                  device: torch.device | str = "cpu", extra: tuple[nn.Module, ...] = (),
-                 prior: nn.Module | None = None, target_kl: float | None | str = "spec"):
+                 prior: nn.Module | None = None):
         if spec.alpha <= 0:
             raise ValueError(f"SACLoss needs alpha > 0, got {spec.alpha}")
-        target_kl = spec.target_kl if target_kl == "spec" else target_kl
         self.spec, device = spec, torch.device(device)
         self.actor = set_observation_stats(make_high_level_actor(obs_dim, spec.task_dim, spec.skill_dim, spec.hidden),
                                            stats)
@@ -181,8 +178,8 @@ class HighLevelLearner:
         self.actor.to(device)
         qvalue = set_observation_stats(make_high_level_qvalue(obs_dim, spec.task_dim, spec.skill_dim, spec.hidden),
                                        stats).to(device)
-        self.loss = SACLoss(self.actor, qvalue, fixed_alpha=target_kl is None, alpha_init=spec.alpha,
-                            target_entropy=0.0 if target_kl is None else -float(target_kl),
+        self.loss = SACLoss(self.actor, qvalue, fixed_alpha=spec.target_kl is None, alpha_init=spec.alpha,
+                            target_entropy=0.0 if spec.target_kl is None else -float(spec.target_kl),
                             action_spec=Unbounded(spec.skill_dim), loss_function="l2")
         self.loss.make_value_estimator(gamma=spec.gamma)
         self.loss.to(device)  # SACLoss's own buffers (alpha)
@@ -253,8 +250,8 @@ class SimplOffline:
         """A copy of the meta-trained actor and critics (and their targets, and ``alpha``) to
         fine-tune, with a fresh Adam at ``spec.finetune_lr``, ``alpha`` tuned to
         ``spec.finetune_target_kl``."""
-        learner = HighLevelLearner(self.spec, self.suite.obs_dim, self.stats, self.spec.finetune_lr,
-                                   self.learner.device, target_kl=self.spec.finetune_target_kl)
+        spec = replace(self.spec, target_kl=self.spec.finetune_target_kl)
+        learner = HighLevelLearner(spec, self.suite.obs_dim, self.stats, spec.finetune_lr, self.learner.device)
         learner.load_state_dict(self.learner.state_dict(), optimizer=False)
         return learner
 
