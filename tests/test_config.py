@@ -61,7 +61,8 @@ def test_nested_presets_equal_the_flat_ones_field_by_field(name):
 def test_every_nested_field_is_accounted_for():
     leaves = {f"{k}.{kk}" if isinstance(v, dict) else k for k, v in PipelineConfig().to_dict().items()
               for kk in (v if isinstance(v, dict) else [None])}
-    assert leaves - set(FLAT.values()) == {"il.lr", "log.logger", "log.videos", "lfo.collector_workers"}
+    assert leaves - set(FLAT.values()) == {"il.lr", "log.logger", "log.videos", "lfo.collector_workers",
+                                           "offline.hypernet_demos"}
 
 
 def test_paper_preset_is_the_papers_budget():
@@ -109,7 +110,11 @@ def test_from_dict_round_trips_and_builds_a_spec():
     assert set(LOGGERS) == {"csv", "tensorboard", "wandb", "mlflow"}
 
 
-def test_ml45_cpu_preset_is_the_small_one_with_ten_times_the_dt_updates():
+def test_ml45_cpu_preset_is_the_small_one_with_more_dt_and_meta_il_updates():
     small, ml45 = TRAINING_PRESETS["small"], get_training_preset("ml45-cpu")
     assert ml45.offline.pretrain_iterations == 10 * small.offline.pretrain_iterations
-    assert ml45.replace(offline={"pretrain_iterations": small.offline.pretrain_iterations}) == small
+    assert ml45.il.iterations == 4 * small.il.iterations == 200  # the paper's count, chosen on validation
+    assert (ml45.lfo.iterations * ml45.lfo.episodes_per_iteration, ml45.lfo.lr) == (100, 1e-4)
+    back = {k: getattr(small.lfo, k) for k in ("iterations", "updates_per_iteration", "lr", "imitate_exploration")}
+    assert ml45.replace(offline={"pretrain_iterations": small.offline.pretrain_iterations},
+                        il={"iterations": small.il.iterations}, lfo=back) == small

@@ -33,6 +33,14 @@ def test_methods_share_pretraining_unless_the_backbone_differs():
         get_method("hdt").model("huge")
 
 
+def test_the_hypernetworks_demonstrations_key_its_checkpoint_only():
+    cfg, train = get_training_preset("small"), get_suite("pointmaze").tasks_in("train")
+    spec = get_model("hdt-small")
+    paper = offline_keys(cfg, spec, {}, train, 0)
+    more = offline_keys(cfg.replace(offline={"hypernet_demos": "demos+episodes"}), spec, {}, train, 0)
+    assert paper[0] == more[0] and paper[1] != more[1]  # the DT is shared, the hypernetwork is not
+
+
 def test_the_few_training_tasks_ablation_pretrains_on_ten():
     method, suite = get_method("hdt-train-10"), get_suite("pointmaze")
     cfg = get_training_preset("small").replace(model=method.model("small"), **method.settings)

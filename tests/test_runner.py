@@ -81,6 +81,15 @@ def test_adaptation_dir_names_the_settings(offline, tmp_path):
     assert a != adaptation_dir(tmp_path, offline, CFG, "meta-lfo", init="random")
     # how many processes step the episodes changes no result
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(lfo=dict(collector_workers=2)), "meta-lfo")
+    # the hypernetwork's demonstrations are in the offline key (test_methods), not named twice
+    assert a == adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(hypernet_demos="demos+episodes")), "meta-lfo")
+    assert a != adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(batch_per_task=3)), "meta-lfo")
+    # a setting's key leaves out the other setting's group: sweeps reuse what they do not change
+    il = CFG.replace(il=dict(iterations=7))
+    assert a == adaptation_dir(tmp_path, offline, il, "meta-lfo")
+    assert adaptation_dir(tmp_path, offline, CFG, "meta-il") != adaptation_dir(tmp_path, offline, il, "meta-il")
+    assert adaptation_dir(tmp_path, offline, CFG, "no-ft") == adaptation_dir(tmp_path, offline, il.replace(lfo=dict(eps=0.5)), "no-ft")
+    assert adaptation_dir(tmp_path, offline, CFG, "no-ft") != adaptation_dir(tmp_path, offline, CFG.replace(eval=dict(episodes=3)), "no-ft")
 
 
 def test_collector_workers_setting_reaches_meta_lfo(offline, tmp_path, monkeypatch):

@@ -111,7 +111,11 @@ def test_demos_belong_to_the_samples_task(dataset):
     assert batch["demo", "mask"].all()
     assert torch.equal(batch["demo", "timestep"], torch.arange(T).expand(len(batch), T))
     assert torch.equal(demo_obs[..., 2], torch.arange(1.0, T + 1).expand(len(batch), T))
-    assert set(demo_obs[:, 0, 1].long().tolist()) == set(range(D))  # demos drawn uniformly
+    # one demo per task and batch, shared by its M windows (Algorithm 1); every demo gets drawn
+    per_task = demo_obs[:, 0, 1].reshape(3, 64)
+    assert (per_task == per_task[:, :1]).all()
+    sampler = MultiTaskSampler(dataset, batch_per_task=2, context=3, seed=3)
+    assert {int(sampler.sample()["demo", "observation"][0, 0, 1]) for _ in range(40)} == set(range(D))
 
 
 def test_tasks_argument_seed_and_errors(dataset):
@@ -157,3 +161,22 @@ def test_demo_ids_identify_demos(dataset):
     for i in range(len(ids)):
         for j in range(len(ids)):
             assert bool(ids[i] == ids[j]) == torch.equal(obs[i], obs[j])
+
+
+def test_demos_from_episodes_too(dataset):
+    """``demos_from="demos+episodes"``: a window's demo is any of its task's D demos or E episodes
+    (every one drawn), never another task's; the default draws demos only."""
+    sampler = MultiTaskSampler(dataset, batch_per_task=2, context=3, demos_from="demos+episodes", seed=1)
+    batches = [sampler.sample() for _ in range(100)]
+    obs = torch.cat([b["demo", "observation"] for b in batches])
+    source = obs[:, 0, 0] - torch.cat([b["task_id"] for b in batches]).float()  # DEMO_MARK: a demo; 0: an episode
+    assert set(source.tolist()) == {0.0, DEMO_MARK}
+    drawn = {(int(s), int(i)) for s, i in zip(source, obs[:, 0, 1])}
+    assert drawn == {(DEMO_MARK, i) for i in range(D)} | {(0, i) for i in range(E)}
+    ids = torch.cat([b["demo", "id"] for b in batches])  # equal ids are the same sequence
+    assert all(bool(ids[i] == ids[j]) == torch.equal(obs[i], obs[j]) for i in range(60) for j in range(60))
+    assert ("demo", "action") not in batches[0].keys(True)
+    default = MultiTaskSampler(dataset, batch_per_task=64, context=3, seed=1).sample()
+    assert (default["demo", "observation"][:, 0, 0] - default["task_id"] == DEMO_MARK).all()
+    with pytest.raises(ValueError, match="demos_from"):
+        MultiTaskSampler(dataset, demos_from="episodes")

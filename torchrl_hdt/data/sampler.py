@@ -5,7 +5,9 @@ Written by hand rather than with TorchRL's ``SliceSampler`` / ``TensorDictReplay
 * a window ending at step ``t < K - 1`` must be *left-padded* to ``K`` steps with a ``mask``
   (``SliceSampler`` returns shorter slices, or none, at episode starts);
 * the batch must hold exactly ``M`` windows of every task (a per-task stratification);
-* each window is paired with a whole demonstration of its own task.
+* each window is paired with a whole demonstration of its own task, one per task and batch
+  (Algorithm 1: "a demo :math:`h^o_i` from :math:`P_i`" for the task's M windows), so the
+  hypernetwork encodes one demo per task per update however many demos a task has.
 
 Each is a few index-tensor ops over the datasets held in memory, one gather per key for the whole
 batch (:func:`gather_windows`); there is no per-sample Python loop. The data are copied into RAM
@@ -52,6 +54,7 @@ __all__ = ["MultiTaskSampler", "demo_batch", "gather_windows", "gather_demos"]
 
 WINDOW_KEYS = ("observation", "action", "return_to_go")
 DEMO_KEYS = ("observation", "return_to_go")
+DEMO_SOURCES = ("demos", "demos+episodes")
 
 
 def gather_windows(episodes: TensorDictBase, episode: torch.Tensor, end: torch.Tensor,
@@ -128,7 +131,7 @@ class MultiTaskSampler:
 
     A window ends at a uniformly drawn step ``t`` of a uniformly drawn episode of its task and covers
     steps ``t-K+1 .. t`` (left-padded with zeros and ``mask=False`` before the episode start). Each
-    window is paired with a demonstration drawn uniformly from its own task's demos. See the module
+    task's ``M`` windows are paired with one demonstration drawn uniformly from its demos. See the module
     docstring for the keys and shapes.
 
     Args:
@@ -138,6 +141,10 @@ class MultiTaskSampler:
         batch_per_task: ``M``.
         context: ``K``.
         demo_actions: also return ``("demo", "action")`` (meta-IL); the hypernetwork never reads it.
+        demos_from: where a window's demonstration is drawn from: ``"demos"`` (the task's
+            noise-free demonstrations, the paper's) or ``"demos+episodes"`` (those and the task's
+            noisy training episodes: more distinct demonstrations per task for the hypernetwork;
+            their actions are never read unless ``demo_actions``).
         device: where the data live and batches are made.
         seed: seed of the sampler's generator (``None``: drawn from torch's global RNG).
         shard: ``(rank, world_size)`` of data-parallel training: every rank draws the whole
@@ -162,7 +169,7 @@ class MultiTaskSampler:
 
     def __init__(self, dataset: ExpertDataset, tasks: Sequence[int | str | Task] | None = None,
                  batch_per_task: int = 16, context: int = 20, demo_actions: bool = False,
-                 device: torch.device | str = "cpu", seed: int | None = None,
+                 demos_from: str = "demos", device: torch.device | str = "cpu", seed: int | None = None,
                  shard: tuple[int, int] = (0, 1)):
         rank, world = shard
         if not 0 <= rank < world or batch_per_task % world:
@@ -172,11 +179,15 @@ class MultiTaskSampler:
         self.tasks = [dataset.task(t) for t in tasks] if tasks is not None else dataset.tasks("train")
         if not self.tasks:
             raise ValueError(f"no tasks to sample from in {dataset.root}")
+        if demos_from not in DEMO_SOURCES:
+            raise ValueError(f"demos_from must be one of {DEMO_SOURCES}, got {demos_from!r}")
         self.batch_per_task, self.context, self.demo_actions = batch_per_task, context, demo_actions
         self.device = torch.device(device)
         demo_keys = DEMO_KEYS + (("action",) if demo_actions else ())
         episodes = [dataset.episodes(t).select(*WINDOW_KEYS) for t in self.tasks]  # memmaps
         demos = [dataset.demos(t).select(*demo_keys) for t in self.tasks]
+        if demos_from == "demos+episodes":
+            demos = [torch.cat([d, dataset.episodes(t).select(*demo_keys)]) for d, t in zip(demos, self.tasks)]
         self.n_episodes, self.n_demos = _same_length(episodes), _same_length(demos)
         # one copy from the memmaps into RAM: [n_tasks * E, T], task i at rows i * E .. (i + 1) * E - 1
         self._episodes = torch.cat(episodes).to(self.device)
@@ -203,7 +214,10 @@ class MultiTaskSampler:
         """One batch ``[n_tasks * M]`` (keys in the module docstring)."""
         length = self._episodes.shape[1]
         episode = self._task_index * self.n_episodes + self._randint(self.n_episodes)
-        demo = self._task_index * self.n_demos + self._randint(self.n_demos)
+        # one demo per task, shared by its M windows (drawn per window, the first kept: the same
+        # random stream as per-window draws, so one-demo datasets sample exactly as they did)
+        drawn = self._randint(self.n_demos).reshape(-1, self.batch_per_task)[:, :1]
+        demo = self._task_index * self.n_demos + drawn.expand(-1, self.batch_per_task).reshape(-1)
         end, rows = self._randint(length), self._rows
         return _batch(self._episodes, self._demos, episode[rows], end[rows], demo[rows],
                       self._task_id[rows], self.context)

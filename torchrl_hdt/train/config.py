@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal, Mapping, Union, get_args, get_origin, get_type_hints
 
+from torchrl_hdt.data.sampler import DEMO_SOURCES
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.train.selection import IMITATE, TRAIN_ON
 
@@ -135,6 +136,10 @@ class OfflineConfig(_Group):
     batch_per_task: int = 16  #: M windows of every training task per update
     lr: float = 1e-4
     warmup_steps: int = 1000
+    #: the hypernetwork's demonstrations: "demos" (each training task's noise-free demos, the
+    #: paper's) or "demos+episodes" (its noisy training episodes too, without their actions:
+    #: ten times the distinct demonstrations at the small scale)
+    hypernet_demos: Literal[DEMO_SOURCES] = "demos"
 
     def _rules(self):
         self._at_least(1, "updates_per_iteration", "batch_per_task")
@@ -305,9 +310,14 @@ TRAINING_PRESETS: dict[str, PipelineConfig] = {
         lfo=LfOConfig(iterations=2, episodes_per_iteration=2, updates_per_iteration=2, batch_size=4),
         eval=EvalConfig(episodes=2)),
 }
-# Meta-World ML45 on a 2-core CPU: the small preset with 10x its DT updates, the scaling study's
-# choice (README, "Meta-World ML45 on a CPU"); about 70 minutes of pre-training on one core
-TRAINING_PRESETS["ml45-cpu"] = TRAINING_PRESETS["small"].replace(offline={"pretrain_iterations": 400})
+# Meta-World ML45 on a 2-core CPU: the small preset with 10x its DT updates (the scaling study's
+# choice), 4x its meta-IL updates (ML45 validation: 0.22 after 50, 0.66 after 200) and a gentler
+# meta-LfO (100 episodes, 400 updates at lr 1e-4, exploration not imitated: validation no-FT 0.14
+# -> 0.14, where the small preset's first 40 updates cut drawer-close's greedy return 415 -> 72);
+# README, "Meta-World ML45 on a CPU"; about 45 minutes of pre-training on one core
+TRAINING_PRESETS["ml45-cpu"] = TRAINING_PRESETS["small"].replace(
+    offline={"pretrain_iterations": 400}, il={"iterations": 200},
+    lfo={"iterations": 10, "updates_per_iteration": 40, "lr": 1e-4, "imitate_exploration": False})
 
 
 def get_training_preset(name: str) -> PipelineConfig:

@@ -145,7 +145,9 @@ def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_t
         settings[key] = getattr(getattr(cfg, group) if group else cfg, key)
     pretrain = settings_key(settings, spec.backbone, spec.finetune == "prompt", dataset_meta,
                             [t.name for t in train_tasks], seed)
-    return pretrain, settings_key(pretrain, _hashed(spec.adapter), _hashed(spec.hypernet))
+    # the paper's demonstrations leave the key as it was before the setting existed
+    demos = [] if cfg.offline.hypernet_demos == "demos" else [cfg.offline.hypernet_demos]
+    return pretrain, settings_key(pretrain, _hashed(spec.adapter), _hashed(spec.hypernet), *demos)
 
 
 def _hashed(spec):

@@ -91,9 +91,14 @@ class TaskResult:
 def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, setting: str,
                    init: str = "hypernet") -> Path:
     """``<out_dir>/<setting>-<model>-<init>-<key>``: one directory per setting, method and
-    everything that made its models (the offline key) and its adaptation settings."""
-    adaptation = {k: v for k, v in cfg.to_dict().items() if k != "log"}  # what is logged changes no result
-    adaptation["lfo"] = {k: v for k, v in adaptation["lfo"].items() if k != "collector_workers"}  # nor this
+    everything that made its models (the offline key) and its adaptation settings (the other
+    setting's group is left out: a meta-IL sweep reuses the no-FT and meta-LfO results)."""
+    unread = {"log", *{"no-ft": ("il", "lfo"), "meta-il": ("lfo",), "meta-lfo": ("il",)}.get(setting, ())}
+    adaptation = {k: v for k, v in cfg.to_dict().items() if k not in unread}  # e.g. what is logged changes no result
+    if "lfo" in adaptation:  # nor how many processes step the episodes
+        adaptation["lfo"] = {k: v for k, v in adaptation["lfo"].items() if k != "collector_workers"}
+    # in offline.key already (where the paper's value leaves it unchanged), so results keep their directories
+    adaptation["offline"] = {k: v for k, v in adaptation["offline"].items() if k != "hypernet_demos"}
     return Path(out_dir) / f"{setting}-{cfg.model_name}-{init}-{settings_key(offline.key, adaptation, setting, init)}"
 
 
