@@ -94,3 +94,22 @@ def test_a_run_of_other_settings_joins_the_methods_row():
     assert merged["rows"][0]["meta_il"] == 0.5 and merged["rows"][0]["meta_lfo"] == 0.5
     assert {k: merged["rows"][0][k] for k in ("meta_il", "meta_lfo", "no_ft")} == \
         {k: both["rows"][0][k] for k in ("meta_il", "meta_lfo", "no_ft")}
+
+
+def test_the_table_names_each_rows_seeds_and_gives_no_spread_over_one(tmp_path):
+    merged = merge_comparisons(comparison({"HDT": 0.5}, "cpu A"), comparison({"DT": 0.6}, "cpu B", seeds=(0,)))
+    text = write_comparison(merged, tmp_path)
+    title, hdt, dt = text.splitlines()[0], *(next(line for line in text.splitlines() if line.startswith(f"| {m} |"))
+                                            for m in ("HDT", "DT"))
+    assert "seeds [0, 1] (each row's: its seeds column)" in title
+    assert "| 0, 1 |" in hdt and "0.50 ± 0.00" in hdt
+    assert "| 0 |" in dt and "0.60 |" in dt and "±" not in dt
+
+
+def test_a_row_measured_on_two_machines_names_both():
+    old = comparison({"HDT": 0.5}, "cpu A")
+    new = comparison({"HDT": 0.9}, "cpu B")
+    del new["results"]["HDT"]["meta-lfo"]  # a --settings meta-il run: meta-LfO kept from cpu A
+    merged = merge_comparisons(old, new)
+    assert merged["meta"]["machines"]["HDT"] == "cpu B (meta-il); cpu A (meta-lfo)"
+    assert merge_comparisons(old, comparison({"HDT": 0.9}, "cpu B"))["meta"]["machines"]["HDT"] == "cpu B"

@@ -63,6 +63,12 @@ def merge_comparisons(old: dict, new: dict) -> dict:
     meta = {**old_meta, **new_meta}
     for key in PER_METHOD:
         meta[key] = {**old_meta.get(key, {}), **new_meta.get(key, {})}
+    for label in labels(new):  # a row whose settings were measured on two machines names both
+        before, now = old_meta.get("machines", {}).get(label), new_meta.get("machines", {}).get(label)
+        ran = [k for k, v in new["results"][label].items() if v]
+        kept = [k for k, v in old["results"].get(label, {}).items() if v and k not in ran]
+        if before and now and before != now and kept:
+            meta["machines"][label] = f"{now} ({', '.join(ran)}); {before} ({', '.join(kept)})"
     meta["tasks"] = list(dict.fromkeys([*old_meta.get("tasks", []), *new_meta.get("tasks", [])]))
     meta["tsne"] = new_meta.get("tsne") or old_meta.get("tsne")
     return {"meta": meta, "rows": list(rows.values()), "results": {label: results[label] for label in rows}}
@@ -115,7 +121,9 @@ def write_comparison(comparison: dict, directory: str | Path, stem: str = "", ts
 
     meta = comparison["meta"]
     seeds = sorted({s for row in comparison["rows"] for s in row.get("seeds") or []})
-    title = f"{meta['suite']}-{meta['observation']}-{meta['scale']}, {meta['split']} tasks, seeds {seeds}"
+    per_row = {tuple(row.get("seeds") or []) for row in comparison["rows"]}
+    title = (f"{meta['suite']}-{meta['observation']}-{meta['scale']}, {meta['split']} tasks, seeds {seeds}"
+             + (" (each row's: its seeds column)" if len(per_row) > 1 else ""))
     lfo, il = _task_results(comparison, "meta-lfo"), _task_results(comparison, "meta-il")
     tables = {label: per_task(rs) for label, rs in lfo.items()}
     if lfo:

@@ -38,14 +38,16 @@ PAPER_ITERATION = 20  # episodes per meta-LfO iteration in the paper
 
 
 def _mean_std(results: Sequence[TaskResult], attr: str) -> tuple[float | None, float | None]:
-    """Mean over tasks and seeds, and the std over seeds of the per-seed task means."""
+    """Mean over tasks and seeds, and the std over seeds of the per-seed task means (``None`` over
+    a single seed: there is no spread to report)."""
     if not results:
         return None, None
     by_seed = defaultdict(list)
     for r in results:
         by_seed[r.seed].append(getattr(r, attr))
     seed_means = [float(np.mean(v)) for v in by_seed.values()]
-    return round(float(np.mean([getattr(r, attr) for r in results])), 4), round(float(np.std(seed_means)), 4)
+    std = round(float(np.std(seed_means)), 4) if len(seed_means) > 1 else None
+    return round(float(np.mean([getattr(r, attr) for r in results])), 4), std
 
 
 def _efficiency(results: Sequence[TaskResult], per: int | None = None) -> tuple[float | None, int]:
@@ -74,7 +76,7 @@ def summarize_row(results: dict[str, Sequence[TaskResult]], **labels) -> dict:
     if lfo:
         row["data_efficiency"], row["tasks_without_success"] = _efficiency(lfo)
         row["data_efficiency_paper"] = _efficiency(lfo, PAPER_ITERATION)[0]
-    row["seeds"] = sorted({r.seed for r in test}) or None
+    row["seeds"] = sorted({r.seed for key in ("meta-il", "meta-lfo", "no-ft") for r in results.get(key, [])}) or None
     return row
 
 
@@ -101,17 +103,19 @@ def _cell(mean, std=None) -> str:
 
 def markdown_table(rows: Sequence[dict]) -> str:
     """The paper's Table 1 layout, one line per row (the columns name the rows' split: "Test" or
-    "Validation")."""
+    "Validation"), with the adaptation seeds of each row's results (a column over one seed has
+    no ± )."""
     split = (rows[0]["split"] or "test").capitalize() if rows else "Test"
-    lines = [f"| method | meta-LfO rule | Train | {split} no-FT | {split} meta-IL (1 shot) | {split} meta-LfO | "
-             "data efficiency (episodes / paper) | fine-tuned params (% of DT) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [f"| method | meta-LfO rule | adaptation seeds | Train | {split} no-FT | {split} meta-IL (1 shot) | "
+             f"{split} meta-LfO | data efficiency (episodes / paper) | fine-tuned params (% of DT) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         eff = "-" if r["data_efficiency"] is None else f"{r['data_efficiency']:.1f} / {r['data_efficiency_paper']:.0f}"
         if r.get("tasks_without_success"):
             eff += f" ({r['tasks_without_success']} tasks x)"
         params = "-" if r["finetuned"] is None else f"{r['finetuned']:,} ({r['finetuned_percent']:.2f}%)"
-        lines.append(f"| {r['method']} | {r['rule'] or '-'} | {_cell(r['train'])} | "
+        seeds = ", ".join(str(x) for x in r.get("seeds") or []) or "-"
+        lines.append(f"| {r['method']} | {r['rule'] or '-'} | {seeds} | {_cell(r['train'])} | "
                      f"{_cell(r['no_ft'], r['no_ft_std'])} | {_cell(r['meta_il'], r['meta_il_std'])} | "
                      f"{_cell(r['meta_lfo'], r['meta_lfo_std'])} | {eff} | {params} |")
     return "\n".join(lines)
