@@ -112,4 +112,15 @@ def test_a_row_measured_on_two_machines_names_both():
     del new["results"]["HDT"]["meta-lfo"]  # a --settings meta-il run: meta-LfO kept from cpu A
     merged = merge_comparisons(old, new)
     assert merged["meta"]["machines"]["HDT"] == "cpu B (meta-il); cpu A (meta-lfo)"
+    new["rows"][0]["rule"] = None  # what a meta-IL-only run writes: the kept meta-LfO's rule stays
+    assert merge_comparisons(old, new)["rows"][0]["rule"] == "reward"
     assert merge_comparisons(old, comparison({"HDT": 0.9}, "cpu B"))["meta"]["machines"]["HDT"] == "cpu B"
+
+
+def test_no_ft_comes_from_the_setting_with_more_seeds():
+    il = [TaskResult("t1", s, "meta-il", 0.1 * (s + 1), 0.5) for s in (0, 1, 2)]
+    lfo = [TaskResult("t1", 0, "meta-lfo", 0.9, 0.9, first_success=1, curve=[(10, 0.9)])]
+    row = summarize_row({"meta-il": il, "meta-lfo": lfo}, method="HDT", **META)
+    assert row["no_ft"] == 0.2 and row["no_ft_std"] is not None and row["meta_lfo_std"] is None
+    assert row["seeds"] == [0, 1, 2]
+    assert summarize_row({"meta-il": il[:1], "meta-lfo": lfo}, method="HDT", **META)["no_ft"] == 0.9

@@ -57,8 +57,10 @@ def merge_comparisons(old: dict, new: dict) -> dict:
         # per setting: a run of some settings (--settings meta-lfo) keeps the others' results
         ran = {k: v for k, v in new["results"][label].items() if v}
         results[label] = {**results.get(label, {}), **ran} if label in rows else new["results"][label]
+        kept = rows.get(label, {})  # a --settings meta-il run names no rule: the kept meta-LfO's stays
         rows[label] = {**summarize_row({k: [TaskResult(**r) for r in v] for k, v in results[label].items()},
-                                       **{k: row.get(k) for k in ROW_LABELS}), "label": label}
+                                       **{k: kept.get(k) if row.get(k) is None else row.get(k) for k in ROW_LABELS}),
+                       "label": label}
     old_meta, new_meta = _per_method(old), _per_method(new)
     meta = {**old_meta, **new_meta}
     for key in PER_METHOD:

@@ -68,7 +68,8 @@ def summarize_row(results: dict[str, Sequence[TaskResult]], **labels) -> dict:
     row = {k: None for k in ROW_KEYS}
     row.update(labels)
     row["train"] = _mean_std(results.get("no-ft-train", []), "after")[0]
-    test = results.get("meta-lfo") or results.get("meta-il") or results.get("no-ft") or []
+    # no-FT: the "before" of the setting with the most (task, seed) results (meta-LfO on a tie)
+    test = max((results.get(k) or [] for k in ("meta-lfo", "meta-il", "no-ft")), key=len)
     row["no_ft"], row["no_ft_std"] = _mean_std(test, "before")
     row["meta_il"], row["meta_il_std"] = _mean_std(results.get("meta-il", []), "after")
     lfo = results.get("meta-lfo", [])
