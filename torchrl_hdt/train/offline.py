@@ -93,8 +93,8 @@ def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: Expert
                        progress: bool = True, tasks: list | None = None) -> dict:
     """Algorithm 1, hypernetwork training with the pre-trained DT frozen: only the hypernetwork
     learns, every window's adapters generated from a demonstration of its task (without actions),
-    per sample, drawn from ``cfg.offline.hypernet_demos``. The DT's weights get no gradient and stay bit-identical. Resumable: the stage's
-    checkpoint is ``<directory>/hypernet.pt``.
+    per sample, drawn from ``cfg.offline.hypernet_demos``. The DT's weights get no gradient and stay
+    bit-identical. Resumable: the stage's checkpoint is ``<directory>/hypernet.pt``.
     """
     actor = make_hdt_actor(backbone, hypernet)
     return fit_offline("hypernet", actor, [hypernet], dataset, cfg, cfg.offline.hypernet_iterations,
