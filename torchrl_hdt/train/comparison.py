@@ -53,24 +53,25 @@ def merge_comparisons(old: dict, new: dict) -> dict:
                              f"{key}={new['meta'].get(key)!r}")
     rows = {label: {**row, "label": label} for label, row in zip(labels(old), old["rows"])}
     results = dict(old["results"])
+    joined = {}  # label: (the settings the new run measured, the old run's settings it kept)
     for label, row in zip(labels(new), new["rows"]):
         # per setting: a run of some settings (--settings meta-lfo) keeps the others' results
         ran = {k: v for k, v in new["results"][label].items() if v}
+        kept = [k for k, v in results.get(label, {}).items() if v and k not in ran] if label in rows else []
+        joined[label] = list(ran), kept
         results[label] = {**results.get(label, {}), **ran} if label in rows else new["results"][label]
-        kept = rows.get(label, {})  # a --settings meta-il run names no rule: the kept meta-LfO's stays
+        before = rows.get(label, {})  # a --settings meta-il run names no rule: the kept meta-LfO's stays
         rows[label] = {**summarize_row({k: [TaskResult(**r) for r in v] for k, v in results[label].items()},
-                                       **{k: kept.get(k) if row.get(k) is None else row.get(k) for k in ROW_LABELS}),
+                                       **{k: before.get(k) if row.get(k) is None else row.get(k) for k in ROW_LABELS}),
                        "label": label}
     old_meta, new_meta = _per_method(old), _per_method(new)
     meta = {**old_meta, **new_meta}
     for key in PER_METHOD:
         meta[key] = {**old_meta.get(key, {}), **new_meta.get(key, {})}
-    for label in labels(new):  # a row whose settings were measured on two machines names both
-        before, now = old_meta.get("machines", {}).get(label), new_meta.get("machines", {}).get(label)
-        ran = [k for k, v in new["results"][label].items() if v]
-        kept = [k for k, v in old["results"].get(label, {}).items() if v and k not in ran]
-        if before and now and before != now and kept:
-            meta["machines"][label] = f"{now} ({', '.join(ran)}); {before} ({', '.join(kept)})"
+    for label, (ran, kept) in joined.items():  # a row whose settings were measured on two machines names both
+        then, now = old_meta.get("machines", {}).get(label), new_meta.get("machines", {}).get(label)
+        if then and now and then != now and kept:
+            meta["machines"][label] = f"{now} ({', '.join(ran)}); {then} ({', '.join(kept)})"
     meta["tasks"] = list(dict.fromkeys([*old_meta.get("tasks", []), *new_meta.get("tasks", [])]))
     meta["tsne"] = new_meta.get("tsne") or old_meta.get("tsne")
     return {"meta": meta, "rows": list(rows.values()), "results": {label: results[label] for label in rows}}
