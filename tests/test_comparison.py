@@ -67,6 +67,15 @@ def test_written_tables_and_figures_name_every_machine(tmp_path):
     assert (tmp_path / "pm.md").read_text() == text
     for figure in ("lfo_success_vs_episodes", "lfo_per_task", "il_success_vs_updates"):
         assert (tmp_path / f"pm-{figure}.png").stat().st_size > 5_000, figure
+    assert not (tmp_path / "pm-lfo_returns_vs_episodes.png").exists()  # no result kept an online history
+
+
+def test_online_histories_are_drawn_when_results_keep_them(tmp_path):
+    run = comparison({"HDT": 0.5}, "cpu A")
+    for r in run["results"]["HDT"]["meta-lfo"]:
+        r["online"] = [{"episodes": 10, "return": 5.0, "greedy_return": 7.0}, {"episodes": 20, "return": 6.0}]
+    write_comparison(run, tmp_path, stem="pm")
+    assert (tmp_path / "pm-lfo_returns_vs_episodes.png").stat().st_size > 5_000
 
 
 def test_update_merges_into_what_the_directory_holds(tmp_path):

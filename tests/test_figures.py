@@ -3,7 +3,8 @@ import pytest
 import torch
 
 from torchrl_hdt.record.videos import key_frames
-from torchrl_hdt.train.figures import plot_key_frames, stored_key_frames
+from torchrl_hdt.train.figures import plot_key_frames, plot_online_returns, stored_key_frames
+from torchrl_hdt.train.runner import TaskResult
 
 
 def _frames(value: int, n: int = 4) -> torch.Tensor:
@@ -37,3 +38,23 @@ def test_stored_key_frames_read_what_the_runner_keeps(tmp_path):
     assert torch.equal(stored_key_frames(tmp_path, ["a"], seed=1, episode=1)["a"], frames[1])
     with pytest.raises(FileNotFoundError, match="no key frames at .*frames-before.pt"):
         stored_key_frames(tmp_path, ["a"], seed=1, when="before")
+
+
+def _lfo(task: str, seed: int, greedy: list) -> TaskResult:
+    online = [{"episodes": 10 * (i + 1), "return": g - 1.0, "greedy_return": g} for i, g in enumerate(greedy)]
+    return TaskResult(task, seed, "meta-lfo", 0.0, 0.5, greedy[0], greedy[-1], online=online)
+
+
+def test_online_returns_have_a_panel_per_task(tmp_path):
+    import matplotlib.image
+
+    results = {"HDT": [_lfo(t, s, [1.0, 3.0, 2.0]) for t in "abcdefg" for s in (0, 1)],
+               "HDT-Rand": [_lfo(t, 0, [1.0, 0.5]) for t in "ab"]}
+    image = matplotlib.image.imread(plot_online_returns(results, tmp_path / "r.png", "meta-LfO"))
+    wide = matplotlib.image.imread(plot_online_returns({"HDT": results["HDT"][:2]}, tmp_path / "one.png", "x"))
+    assert image.shape[0] > wide.shape[0]  # 7 tasks: two rows of panels, one task: one
+
+
+def test_online_returns_refuse_results_without_a_history(tmp_path):
+    with pytest.raises(ValueError, match="no result has an online history"):
+        plot_online_returns({"HDT": [TaskResult("a", 0, "meta-lfo", 0.0, 0.0)]}, tmp_path / "r.png", "x")

@@ -36,6 +36,10 @@ def test_every_setting_runs_and_resumes(offline, tmp_path, setting):
         assert TaskResult(**stored) == r
     if setting == "meta-lfo":
         assert [c[0] for c in results[0].curve] == [2, 4]  # online episodes after each iteration
+        assert [p["episodes"] for p in results[0].online] == [2, 4]
+        assert all({"return", "updates", "loss", "selected"} <= set(p) for p in results[0].online)
+    else:
+        assert results[0].online == []
     if setting == "meta-il":
         assert [c[0] for c in results[0].curve] == [0, 1, CFG.il.iterations]
     if setting == "no-ft":

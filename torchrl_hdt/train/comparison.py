@@ -25,7 +25,7 @@ import shutil
 from pathlib import Path
 
 from torchrl_hdt.io import read_json, write_json, write_text
-from torchrl_hdt.train.figures import plot_curves, plot_per_task
+from torchrl_hdt.train.figures import plot_curves, plot_online_returns, plot_per_task
 from torchrl_hdt.train.runner import TaskResult
 from torchrl_hdt.train.tables import markdown_per_task, markdown_table, per_task, summarize_row
 
@@ -132,6 +132,8 @@ def write_comparison(comparison: dict, directory: str | Path, stem: str = "", ts
     if lfo:
         plot_curves(lfo, path("lfo_success_vs_episodes", ".png"), f"meta-LfO: {title}")
         plot_per_task(tables, path("lfo_per_task", ".png"), f"meta-LfO per task: {title}")
+        if any(r.online for rs in lfo.values() for r in rs):  # results written since they keep it
+            plot_online_returns(lfo, path("lfo_returns_vs_episodes", ".png"), f"meta-LfO returns: {title}")
     if any(len(r.curve) > 2 for rs in il.values() for r in rs):  # updates between before and after
         plot_curves(il, path("il_success_vs_updates", ".png"), f"meta-IL: {title}",
                     "adapter updates on the demonstration", "greedy success rate")

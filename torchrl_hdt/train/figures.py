@@ -3,6 +3,8 @@
 * :func:`plot_curves`: success of the collected episodes against online episodes, one line per
   method (paper Fig. 3 c), or meta-IL greedy success against adapter updates (Fig. 3 b);
 * :func:`plot_per_task`: per-task success after meta-LfO, one bar per method;
+* :func:`plot_online_returns`: per task, meta-LfO's returns against online episodes (the greedy
+  episodes' and the collected ones'), one colour per method: whether the updates help or hurt;
 * :func:`generated_adapters` and :func:`plot_tsne`: the hypernetwork's generated adapter weights of
   every task embedded with t-SNE (the appendix figure), coloured by split;
 * :func:`plot_key_frames`: the environment visualisation, key frames of each method's episode on a
@@ -27,7 +29,7 @@ from tensordict import TensorDictBase
 from torchrl_hdt.device import module_device
 from torchrl_hdt.train.runner import TaskResult
 
-__all__ = ["plot_curves", "plot_per_task", "generated_adapters", "plot_tsne", "stored_key_frames", "plot_key_frames"]
+__all__ = ["plot_curves", "plot_per_task", "plot_online_returns", "generated_adapters", "plot_tsne", "stored_key_frames", "plot_key_frames"]
 
 
 def _figure(size=(7, 4.5), *grid, **kwargs):
@@ -91,6 +93,63 @@ def plot_per_task(tables: dict[str, list[dict]], path: str | Path, title: str, k
     ax.set_ylim(0, 1.05)
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
+    return _save(plt, fig, path)
+
+
+def _mean_by_episodes(results: Sequence[TaskResult], key: str) -> tuple[list, list]:
+    points = defaultdict(list)
+    for r in results:
+        for point in r.online:
+            if point.get(key) is not None:
+                points[point["episodes"]].append(point[key])
+    xs = sorted(points)
+    return xs, [float(np.mean(points[x])) for x in xs]
+
+
+def plot_online_returns(results: dict[str, Sequence[TaskResult]], path: str | Path, title: str) -> Path:
+    """One panel per task, one colour per method (means over seeds): the greedy episodes' mean
+    return (solid) and the collected episodes' (dashed) against online episodes, from the results'
+    ``online`` histories, and the greedy evaluation's mean return before (x = 0) and after
+    adaptation (squares).
+
+    Examples:
+        >>> import tempfile
+        >>> r = TaskResult("reach", 0, "meta-lfo", 0.1, 0.3, 100.0, 180.0,
+        ...                online=[{"episodes": 10, "return": 90.0, "greedy_return": 120.0},
+        ...                        {"episodes": 20, "return": 95.0, "greedy_return": 150.0}])
+        >>> plot_online_returns({"HDT": [r]}, tempfile.mkdtemp() + "/returns.png", "meta-LfO").name
+        'returns.png'
+    """
+    tasks = list(dict.fromkeys(r.task for rs in results.values() for r in rs if r.online))
+    if not tasks:
+        raise ValueError("no result has an online history (meta-LfO results written before it was kept)")
+    cols = min(5, len(tasks))
+    rows = -(-len(tasks) // cols)
+    plt, fig, axes = _figure((3.2 * cols, 2.6 * rows + 0.6), rows, cols, squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, task in zip(axes.flat, tasks):
+        for i, (label, rs) in enumerate(results.items()):
+            rs = [r for r in rs if r.task == task and r.online]
+            if not rs:
+                continue
+            colour = colours[i % len(colours)]
+            xs, ys = _mean_by_episodes(rs, "greedy_return")
+            if xs:
+                ax.plot(xs, ys, color=colour, marker="o", ms=2, label=f"{label} greedy")
+            xs, ys = _mean_by_episodes(rs, "return")
+            ax.plot(xs, ys, color=colour, ls="--", lw=1, label=f"{label} collected")
+            end = max(p["episodes"] for r in rs for p in r.online)
+            ax.plot([0, end], [np.mean([r.before_return for r in rs]), np.mean([r.after_return for r in rs])],
+                    color=colour, marker="s", ls="none", ms=5)
+        ax.set_title(task, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.axis("off")
+    axes.flat[0].legend(loc="best", fontsize=6)
+    fig.supxlabel("online episodes per task (squares: greedy evaluation before / after)", fontsize=8)
+    fig.supylabel("mean episode return", fontsize=8)
+    fig.suptitle(title, fontsize=9)
     return _save(plt, fig, path)
 
 

@@ -54,9 +54,11 @@ from torchrl_hdt.train.evaluate import evaluate, first_success
 from torchrl_hdt.train.pipeline import Offline
 from torchrl_hdt.train.protocol import episode_seeds, settings_key
 
-__all__ = ["SETTINGS", "TaskResult", "adaptation_dir", "run_adaptation"]
+__all__ = ["SETTINGS", "ONLINE_KEYS", "TaskResult", "adaptation_dir", "run_adaptation"]
 
 SETTINGS = ("no-ft", "meta-il", "meta-lfo")
+#: what :attr:`TaskResult.online` keeps of a meta-LfO iteration's history
+ONLINE_KEYS = ("episodes", "return", "greedy_return", "selected", "updates", "loss")
 log = logging.getLogger("torchrl_hdt")
 
 
@@ -66,7 +68,10 @@ class TaskResult:
 
     ``first_success``: 1-based online episode of the first success (meta-LfO; ``None``: none);
     ``curve``: ``[(online episodes or updates, success rate), ...]`` (meta-LfO: of the collected
-    episodes; meta-IL: greedy, at the ``il_curve`` update counts).
+    episodes; meta-IL: greedy, at the ``il_curve`` update counts);
+    ``online``: meta-LfO's iterations, each ``{"episodes", "return", ...}`` with what the method
+    logs of :data:`ONLINE_KEYS` (the greedy episodes' mean return, how many stored episodes
+    trained, updates, loss): where a person sees whether the updates help or hurt.
     """
 
     task: str
@@ -79,6 +84,7 @@ class TaskResult:
     first_success: int | None = None
     curve: list = field(default_factory=list)
     wall_s: float = 0.0
+    online: list = field(default_factory=list)
 
     @property
     def gain(self) -> float:
@@ -238,7 +244,7 @@ def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: Pipel
                         torch.save(key_frames(frames, 6).clone(), tmp)
 
             try:
-                before, curve, first = greedy("eval-before"), [], None
+                before, curve, first, online = greedy("eval-before"), [], None, []
                 record("before")
                 if setting == "no-ft":
                     after = before
@@ -261,6 +267,7 @@ def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: Pipel
                     history = lfo["history"]
                     first = first_success([h["success"] or [] for h in history])
                     curve = [(h["episodes"], h["success_rate"]) for h in history]
+                    online = [{k: h[k] for k in ONLINE_KEYS if h.get(k) is not None} for h in history]
                 if setting != "no-ft":  # no-ft's "after" is its "before"
                     record("after")
             except KeyboardInterrupt as e:
@@ -272,7 +279,7 @@ def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: Pipel
                     lfo_env.close()
             result = TaskResult(task.name, int(seed), setting, before["success_rate"], after["success_rate"],
                                 before["mean_return"], after["mean_return"], first, [list(c) for c in curve],
-                                round(time.perf_counter() - tic, 2))
+                                round(time.perf_counter() - tic, 2), online)
             write_json(path, result.to_dict())
             results.append(result)
             log.info("%s %s seed %d: success %.2f -> %.2f (%.0f s)", setting, task.name, seed,
