@@ -23,8 +23,8 @@ applied to the ``--scale`` training preset.
 
 Writes ``<run-dir>/<suite>-<observation>-<scale>/results-<split>/``: ``table.md`` (the paper's
 Table 1 rows and per-task meta-LfO, Table 2), ``results.json`` (every row and every (task, seed)
-result), figures (success against online episodes, meta-IL against updates, per-task bars, t-SNE of
-the generated adapters); ``--docs`` also writes them to ``docs/results/reproduce/``, which
+result), figures (success against online episodes, meta-LfO's returns per task, meta-IL against updates,
+per-task bars, t-SNE of the generated adapters); ``--docs`` also writes them to ``docs/results/reproduce/``, which
 ``--summary`` reads. Runs of method subsets build one table: the methods of an earlier run stay in
 it, a method run again replaces its row (:mod:`torchrl_hdt.train.comparison`; each row keeps the
 machine it was measured on).
