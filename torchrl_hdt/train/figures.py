@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 import torch
@@ -50,14 +50,14 @@ def _save(plt, fig, path: str | Path) -> Path:
     return path
 
 
-def _mean_curve(results: Sequence[TaskResult]) -> tuple[list, list]:
-    points = defaultdict(list)
-    for r in results:
-        for x, y in r.curve:
-            if y is not None:
-                points[x].append(y)
-    xs = sorted(points)
-    return xs, [float(np.mean(points[x])) for x in xs]
+def _mean_points(points: Iterable[tuple]) -> tuple[list, list]:
+    """``(xs, mean y at each x)`` of ``(x, y)`` points, ``None`` ys left out."""
+    by_x = defaultdict(list)
+    for x, y in points:
+        if y is not None:
+            by_x[x].append(y)
+    xs = sorted(by_x)
+    return xs, [float(np.mean(by_x[x])) for x in xs]
 
 
 def plot_curves(curves: dict[str, Sequence[TaskResult]], path: str | Path, title: str,
@@ -68,7 +68,7 @@ def plot_curves(curves: dict[str, Sequence[TaskResult]], path: str | Path, title
     success against updates."""
     plt, fig, ax = _figure()
     for label, results in curves.items():
-        xs, ys = _mean_curve(results)
+        xs, ys = _mean_points(p for r in results for p in r.curve)
         if xs:
             ax.plot(xs, ys, marker="o", ms=3, label=label)
     ax.set_xlabel(xlabel)
@@ -94,16 +94,6 @@ def plot_per_task(tables: dict[str, list[dict]], path: str | Path, title: str, k
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
     return _save(plt, fig, path)
-
-
-def _mean_by_episodes(results: Sequence[TaskResult], key: str) -> tuple[list, list]:
-    points = defaultdict(list)
-    for r in results:
-        for point in r.online:
-            if point.get(key) is not None:
-                points[point["episodes"]].append(point[key])
-    xs = sorted(points)
-    return xs, [float(np.mean(points[x])) for x in xs]
 
 
 def plot_online_returns(results: dict[str, Sequence[TaskResult]], path: str | Path, title: str) -> Path:
@@ -133,10 +123,10 @@ def plot_online_returns(results: dict[str, Sequence[TaskResult]], path: str | Pa
             if not rs:
                 continue
             colour = colours[i % len(colours)]
-            xs, ys = _mean_by_episodes(rs, "greedy_return")
+            xs, ys = _mean_points((p["episodes"], p.get("greedy_return")) for r in rs for p in r.online)
             if xs:
                 ax.plot(xs, ys, color=colour, marker="o", ms=2, label=f"{label} greedy")
-            xs, ys = _mean_by_episodes(rs, "return")
+            xs, ys = _mean_points((p["episodes"], p.get("return")) for r in rs for p in r.online)
             ax.plot(xs, ys, color=colour, ls="--", lw=1, label=f"{label} collected")
             end = max(p["episodes"] for r in rs for p in r.online)
             ax.plot([0, end], [np.mean([r.before_return for r in rs]), np.mean([r.after_return for r in rs])],
