@@ -206,3 +206,26 @@ def test_a_checkpoint_without_part_of_the_state_is_refused_by_name(tmp_path):
     net, opt, gen = make()
     with pytest.raises(ValueError, match=r"of stage 'fit' is damaged \(it lacks \['extra'\]\)"):
         Stage("fit", tmp_path, 7, progress=False).run({"net": net, "extra": torch.nn.Linear(1, 1)}, lambda it: {})
+
+
+def test_the_record_keeps_the_training_time_summed_over_resumes(tmp_path, monkeypatch):
+    clock = iter(range(0, 10_000, 10))  # every perf_counter call 10 s after the one before
+    monkeypatch.setattr("torchrl_hdt.train.stage.time.perf_counter", lambda: float(next(clock)))
+    with pytest.raises(Boom):
+        run(tmp_path, fail_at=5)
+    first = Stage("fit", tmp_path, 7).record()["seconds"]  # iterations 0-3 checkpointed
+    _, out, calls = run(tmp_path)
+    assert calls == [4, 5, 6] and first > 0 and out["seconds"] > first
+    assert Stage("fit", tmp_path, 7).record()["seconds"] == out["seconds"]
+    assert run(tmp_path)[1]["seconds"] == out["seconds"]  # a finished stage reports what it cost
+
+
+def test_a_checkpoint_from_before_the_time_was_kept_reports_none(tmp_path, monkeypatch):
+    from torchrl_hdt.train import stage as module
+    old = module._Record.state_dict
+    monkeypatch.setattr(module._Record, "state_dict", lambda self: {k: v for k, v in old(self).items() if k != "seconds"})
+    with pytest.raises(Boom):
+        run(tmp_path, fail_at=5)
+    monkeypatch.setattr(module._Record, "state_dict", old)
+    _, out, _ = run(tmp_path)  # resumed: part of the work has no recorded time
+    assert out["seconds"] is None and Stage("fit", tmp_path, 7).record()["seconds"] is None

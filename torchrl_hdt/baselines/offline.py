@@ -37,7 +37,8 @@ __all__ = ["BaselineOffline", "baseline_key", "expert_data", "run_baseline_offli
 class BaselineOffline:
     """What the offline stage produces (the counterpart of
     :class:`~torchrl_hdt.train.pipeline.Offline`): the trained ``agent``, the ``stats`` it
-    normalises with, the task splits and ``key``, naming what made it."""
+    normalises with, the task splits, ``key``, naming what made it, and ``seconds``, its stage's
+    recorded training time."""
 
     suite: Suite
     dataset: ExpertDataset
@@ -48,6 +49,7 @@ class BaselineOffline:
     key: str = ""
     #: the training transitions it learnt from, read only (meta-LfO mixes them with the online ones)
     buffer: TensorDictReplayBuffer | None = None
+    seconds: dict = field(default_factory=dict)
 
     def new_agent(self) -> Agent:
         """A copy of the trained agent (networks, targets, optimiser state) to fine-tune."""
@@ -111,6 +113,7 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
         return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
 
     torch.manual_seed(seed)
-    Stage(f"offline-{spec.algorithm}", directory, cfg.offline.pretrain_iterations, cfg.checkpoint_interval, logger,
-          progress).run({"agent": agent}, step)
-    return BaselineOffline(suite, dataset, spec, agent, stats, splits, key, buffer)
+    done = Stage(f"offline-{spec.algorithm}", directory, cfg.offline.pretrain_iterations, cfg.checkpoint_interval,
+                 logger, progress).run({"agent": agent}, step)
+    return BaselineOffline(suite, dataset, spec, agent, stats, splits, key, buffer,
+                           {f"{directory.name}/offline-{spec.algorithm}": done["seconds"]})

@@ -234,7 +234,8 @@ class HighLevelLearner:
 class SimplOffline:
     """What SiMPL's offline stages produce (the counterpart of
     :class:`~torchrl_hdt.baselines.offline.BaselineOffline`): the skills, the task encoder, the
-    meta-trained high-level ``learner``, the statistics, splits and ``key``."""
+    meta-trained high-level ``learner``, the statistics, splits, ``key`` and ``seconds``, its two
+    stages' recorded training times."""
 
     suite: Suite
     dataset: ExpertDataset
@@ -245,6 +246,7 @@ class SimplOffline:
     stats: dict
     splits: dict = field(default_factory=dict)
     key: str = ""
+    seconds: dict = field(default_factory=dict)
 
     def new_learner(self) -> HighLevelLearner:
         """A copy of the meta-trained actor and critics (and their targets, and ``alpha``) to
@@ -313,8 +315,8 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
         return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
 
     torch.manual_seed(seed)
-    Stage("simpl-skills", directory, cfg.offline.pretrain_iterations, cfg.checkpoint_interval, logger, progress).run(
-        {"skills": fit}, skill_step)
+    skills_done = Stage("simpl-skills", directory, cfg.offline.pretrain_iterations, cfg.checkpoint_interval, logger,
+                        progress).run({"skills": fit}, skill_step)
     skills.eval().requires_grad_(False)  # frozen from here on
 
     per_task = torch.stack([expert_transitions(skills, dataset.episodes(t).to_tensordict()) for t in train])
@@ -337,7 +339,9 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
         return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
 
     torch.manual_seed(seed)
-    Stage("simpl-meta", directory, cfg.offline.hypernet_iterations, cfg.checkpoint_interval, logger, progress).run(
-        {"learner": learner, "encoder": encoder}, meta_step)
+    meta_done = Stage("simpl-meta", directory, cfg.offline.hypernet_iterations, cfg.checkpoint_interval, logger,
+                      progress).run({"learner": learner, "encoder": encoder}, meta_step)
     encoder.eval().requires_grad_(False)
-    return SimplOffline(suite, dataset, spec, skills, encoder, learner, stats, splits, key)
+    return SimplOffline(suite, dataset, spec, skills, encoder, learner, stats, splits, key,
+                        {f"{directory.name}/simpl-skills": skills_done["seconds"],
+                         f"{directory.name}/simpl-meta": meta_done["seconds"]})

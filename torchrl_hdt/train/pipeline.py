@@ -116,8 +116,10 @@ def suite_kwargs(args) -> dict:
 @dataclass
 class Offline:
     """What the offline stages produce: the trained models, the task splits they were trained on
-    (``splits["train"]``; ``"validation"`` and ``"test"`` were never trained on) and ``key``, the
-    settings key naming everything that made them."""
+    (``splits["train"]``; ``"validation"`` and ``"test"`` were never trained on), ``key``, the
+    settings key naming everything that made them, and ``seconds``, each stage's training wall time
+    as its checkpoint recorded it, by ``<checkpoint directory>/<stage>`` (``None`` where one predates
+    that record; models sharing a pre-trained DT share its entry)."""
 
     suite: Suite
     dataset: ExpertDataset
@@ -126,6 +128,7 @@ class Offline:
     hypernet: nn.Module | None
     splits: dict = field(default_factory=dict)
     key: str = ""
+    seconds: dict = field(default_factory=dict)
 
 
 #: the settings the offline stages read (a change trains them anew in their own directory): the
@@ -206,11 +209,11 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     barrier()
     set_normalization(dataset, backbone, hypernet,
                       stats=read_json(stats_path, "delete it: it is recomputed from the dataset"))
-    pretrain_dt(spec, backbone, dataset, cfg, ckpt / f"pretrain-{pretrain_key}", seed=seed, logger=logger,
-                progress=progress, tasks=train)
-    key = pretrain_key
+    done = pretrain_dt(spec, backbone, dataset, cfg, ckpt / f"pretrain-{pretrain_key}", seed=seed, logger=logger,
+                       progress=progress, tasks=train)
+    key, seconds = pretrain_key, {f"pretrain-{pretrain_key}/pretrain": done["seconds"]}
     if hypernet is not None and train_hypernet:
-        train_hypernetwork(backbone, hypernet, dataset, cfg, ckpt / f"hypernet-{hypernet_key}", seed=seed,
-                           logger=logger, progress=progress, tasks=train)
-        key = hypernet_key
-    return Offline(suite, dataset, spec, backbone, hypernet, splits, key)
+        done = train_hypernetwork(backbone, hypernet, dataset, cfg, ckpt / f"hypernet-{hypernet_key}", seed=seed,
+                                  logger=logger, progress=progress, tasks=train)
+        key, seconds[f"hypernet-{hypernet_key}/hypernet"] = hypernet_key, done["seconds"]
+    return Offline(suite, dataset, spec, backbone, hypernet, splits, key, seconds)

@@ -19,6 +19,9 @@ function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed numbe
   only; stale temporaries of an interrupted save are removed when the stage starts;
 * a finished stage's checkpoint is marked done: running it again loads the final state and returns
   at once (a no-op);
+* the record keeps ``seconds``, the wall time its iterations took, summed over every resume (what
+  a stage cost, even when it is read back from its checkpoint; ``None`` for checkpoints written
+  before it was kept);
 * a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``;
 * Ctrl-C raises a ``KeyboardInterrupt`` whose message says which stage stopped where;
 * ``writer=False`` (data-parallel ranks other than 0) reads rank 0's checkpoints and writes none.
@@ -49,14 +52,17 @@ _TORCH_PAYLOAD = StateDictCheckpointAdapter(payload_format="torch")
 class _Record:
     """The stage's own bookkeeping as a checkpoint component."""
 
-    def __init__(self, iteration: int = 0, done: bool = False, history: list | None = None):
+    def __init__(self, iteration: int = 0, done: bool = False, history: list | None = None,
+                 seconds: float | None = 0.0):
         self.iteration, self.done, self.history = iteration, done, list(history or [])
+        self.seconds = seconds
 
     def state_dict(self) -> dict:
-        return {"iteration": self.iteration, "done": self.done, "history": self.history}
+        return {"iteration": self.iteration, "done": self.done, "history": self.history, "seconds": self.seconds}
 
     def load_state_dict(self, state: dict) -> None:
         self.iteration, self.done, self.history = int(state["iteration"]), bool(state["done"]), list(state["history"])
+        self.seconds = state.get("seconds")  # None: written before the record kept it
 
 
 class GeneratorState:
@@ -97,8 +103,8 @@ class Stage:
         ...     stage = Stage("fit", d, iterations=5, interval=2, progress=False)
         ...     first = stage.run({"net": net, "opt": opt}, step)
         ...     again = stage.run({"net": net, "opt": opt}, step)  # finished: a no-op
-        >>> first["iteration"], again["resumed_from"]
-        (5, 5)
+        >>> first["iteration"], again["resumed_from"], again["seconds"] == first["seconds"]
+        (5, 5, True)
     """
 
     def __init__(self, name: str, directory: str | Path, iterations: int, interval: int = 10,
@@ -118,7 +124,7 @@ class Stage:
         return record is not None and record["done"]
 
     def record(self) -> dict | None:
-        """``{"iteration", "done", "history"}`` of the newest readable checkpoint, ``None`` if
+        """``{"iteration", "done", "history", "seconds"}`` of the newest readable checkpoint, ``None`` if
         there is none (the state is not loaded)."""
         record = self._read(None)
         return None if record is None else record.state_dict()
@@ -137,10 +143,10 @@ class Stage:
             ckpt.register(f"state.{name}", value, adapter=_TORCH_PAYLOAD)
         return ckpt
 
-    def _save(self, state: Mapping[str, Any], iteration: int, history: list) -> None:
+    def _save(self, state: Mapping[str, Any], iteration: int, history: list, seconds: float | None) -> None:
         if not self.writer:
             return
-        record = _Record(iteration, iteration >= self.iterations, history)
+        record = _Record(iteration, iteration >= self.iterations, history, seconds)
         with atomic_path(self.path, previous=self.previous) as tmp:
             self._checkpoint(record, state).save(tmp)
 
@@ -188,25 +194,27 @@ class Stage:
                 logged, every value is kept in the history.
 
         Returns:
-            ``{"iteration", "resumed_from", "history"}``: ``history`` is the list of every
-            iteration's metrics (restored from the checkpoint on resume).
+            ``{"iteration", "resumed_from", "history", "seconds"}``: ``history`` is the list of
+            every iteration's metrics and ``seconds`` the wall time of every iteration run so far,
+            both restored from the checkpoint on resume (``seconds`` is ``None`` when a
+            checkpoint written before it was kept holds part of the work).
         """
         if self.writer:
             remove_stale(self.directory, self.path.name)  # of an interrupted save
-        start, history = 0, []
+        start, history, spent = 0, [], 0.0
         record = self._read(state)
         if record is not None:
-            start, history = record.iteration, record.history
+            start, history, spent = record.iteration, record.history, record.seconds
             if start > self.iterations:  # resuming would silently hand back a longer-trained state
                 raise ValueError(f"{self.path} holds {start} iterations of {self.name}, more than the "
                                  f"{self.iterations} asked for; use another directory or delete it")
             log.info("%s: resuming from iteration %d/%d (%s)", self.name, start, self.iterations, self.path)
         resumed_from = start
         if start >= self.iterations:
-            return {"iteration": start, "resumed_from": resumed_from, "history": history}
+            return {"iteration": start, "resumed_from": resumed_from, "history": history, "seconds": spent}
         bar = tqdm(total=self.iterations, initial=start, desc=self.name, disable=not self.progress,
                    dynamic_ncols=True, leave=True)
-        tic, saved = time.perf_counter(), start
+        tic, saved, recorded = time.perf_counter(), start, spent
         try:
             for it in range(start, self.iterations):
                 metrics = dict(step(it))
@@ -218,7 +226,9 @@ class Stage:
                 bar.set_postfix({k: f"{v:.4g}" for k, v in list(scalars.items())[:4]}, refresh=False)
                 bar.update(1)
                 if (it + 1) % self.interval == 0 or it + 1 == self.iterations:
-                    self._save(state, it + 1, history)
+                    # this run's time on top of what the checkpoint recorded
+                    recorded = None if spent is None else spent + time.perf_counter() - tic
+                    self._save(state, it + 1, history, recorded)
                     saved = it + 1
         except KeyboardInterrupt:  # say where: the message of the command's one line
             raise KeyboardInterrupt(f"stage {self.name} stopped in iteration {it + 1} of {self.iterations} "
@@ -226,4 +236,4 @@ class Stage:
         finally:
             bar.close()
         log.info("%s: %d iterations in %.1f s", self.name, self.iterations - start, time.perf_counter() - tic)
-        return {"iteration": self.iterations, "resumed_from": resumed_from, "history": history}
+        return {"iteration": self.iterations, "resumed_from": resumed_from, "history": history, "seconds": recorded}
