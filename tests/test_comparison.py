@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from torchrl_hdt.train.comparison import labels, merge_comparisons, update_comparison, write_comparison
+from torchrl_hdt.train.comparison import labels, measured_seconds, merge_comparisons, update_comparison, write_comparison
 from torchrl_hdt.train.runner import TaskResult
 from torchrl_hdt.train.tables import summarize_row
 
@@ -133,3 +133,31 @@ def test_no_ft_comes_from_the_setting_with_more_seeds():
     assert row["no_ft"] == 0.2 and row["no_ft_std"] is not None and row["meta_lfo_std"] is None
     assert row["seeds"] == [0, 1, 2]
     assert summarize_row({"meta-il": il[:1], "meta-lfo": lfo}, method="HDT", **META)["no_ft"] == 0.9
+
+
+def test_the_measured_cost_counts_a_shared_checkpoint_once_and_survives_merges(tmp_path):
+    old = comparison({"HDT": 0.5, "DT": 0.4}, "cpu")
+    old["meta"]["offline_seconds"] = {"HDT": {"pretrain-a/pretrain": 60.0, "hypernet-b/hypernet": 30.0},
+                                      "DT": {"pretrain-a/pretrain": 60.0}}
+    new = comparison({"BC": 0.7}, "cpu")
+    new["meta"]["offline_seconds"] = {"BC": {"bc-c/offline-bc": 5.0}}
+    merged = merge_comparisons(old, new)
+    assert measured_seconds(merged["meta"]) == {"offline": 95.0, "adaptation": 6.0, "total": 101.0}
+    text = write_comparison(merged, tmp_path)
+    assert "offline stages 95.0 (each checkpoint once), adaptation 6.0, total 101.0" in text
+    assert "{'HDT': 90.0, 'DT': 60.0, 'BC': 5.0}" in text
+    new["meta"]["offline_seconds"] = {"BC": {"bc-c/offline-bc": None}}  # a checkpoint from before the record
+    assert measured_seconds(merge_comparisons(old, new)["meta"])["offline"] is None
+    del new["meta"]["offline_seconds"]  # a table stored before the record: no method's offline cost
+    assert measured_seconds(merge_comparisons(old, new)["meta"]) == {"offline": None, "adaptation": 6.0, "total": None}
+
+
+def test_the_goal_probe_is_tabled_and_kept_by_a_run_without_one(tmp_path):
+    old = comparison({"HDT": 0.5}, "cpu")
+    old["meta"]["goal_probe"] = {"generated adapters": {"alpha": 1.0, "train_loo": 0.4, "test": 2.5,
+                                                        "chance": {"train_loo": 2.0, "test": 2.6}}}
+    merged = merge_comparisons(old, comparison({"BC": 0.7}, "cpu"))
+    assert merged["meta"]["goal_probe"] == old["meta"]["goal_probe"]
+    text = write_comparison(merged, tmp_path)
+    assert "| features | train_loo | test |" in text and "| generated adapters | 0.40 (chance 2.00) | 2.50 (chance 2.60) |" in text
+    assert "Goal probe" not in write_comparison(comparison({"BC": 0.7}, "cpu"), tmp_path / "none")

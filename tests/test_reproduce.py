@@ -7,6 +7,7 @@ import pytest
 from conftest import run_reproduce
 
 from torchrl_hdt.reproduce import summary_rows
+from torchrl_hdt.train.comparison import measured_seconds
 from torchrl_hdt.train.methods import METHODS
 from torchrl_hdt.train.selection import LFO_RULES
 from torchrl_hdt.train.tables import ROW_KEYS
@@ -41,21 +42,33 @@ def test_every_method_and_rule_gets_a_row(run):
     assert params["HDT"] == params["HDT-Rand"] > params["HDT-IA3"] and params["DT (full fine-tuning)"] > params["HDT"]
     assert result["meta"]["splits"]["validation"] and result["meta"]["machine"]
     assert set(result["meta"]["tasks"]) == {"s3_2-g1_1"}
+    offline = result["meta"]["offline_seconds"]  # what each method's offline stages recorded
+    assert set(offline) == {m.label for m in METHODS.values()}
+    assert all(v > 0 for stages in offline.values() for v in stages.values())
+    pretrain = {label: next(k for k in stages if k.startswith("pretrain-")) for label, stages in offline.items()}
+    assert pretrain["HDT"] == pretrain["HDT-Rand"] == pretrain["DT (full fine-tuning)"]  # one shared DT
+    assert measured_seconds(result["meta"])["total"] > measured_seconds(result["meta"])["offline"] > 0
     for figure in ("lfo_success_vs_episodes.png", "lfo_per_task.png", "il_success_vs_updates.png", "tsne_adapters.png"):
         assert (out / figure).stat().st_size > 5_000, figure
     assert result["meta"]["tsne"]["tasks"] == 60
+    probe = result["meta"]["goal_probe"]  # how well the adapters and the demo's end give held-out goals
+    assert set(probe) == {"generated adapters", "demo's last observation"}
+    for errors in probe.values():
+        assert {"train_loo", "validation", "test"} <= set(errors) and all(errors[g] >= 0 for g in ("train_loo", "test"))
     table = (out / "table.md").read_text()
     assert "| HDT | reward |" in table and "Test meta-LfO" in table and "Validation" not in table
+    assert "Goal probe" in table and "| generated adapters |" in table
 
 
 def test_rerun_trains_nothing_and_gives_the_same_rows(run):
     run_dir, first = run
     out = run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json"
-    rows = json.loads(out.read_text())["rows"]
+    rows, meta = json.loads(out.read_text())["rows"], json.loads(out.read_text())["meta"]
     again = reproduce(run_dir)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "iterations in" not in again.stderr  # every stage and result read back
     assert json.loads(out.read_text())["rows"] == rows
+    assert measured_seconds(json.loads(out.read_text())["meta"]) == measured_seconds(meta)  # cost as measured
     assert first.stdout.split("wall time")[1].split("\n", 1)[1] == again.stdout.split("wall time")[1].split("\n", 1)[1]
 
 

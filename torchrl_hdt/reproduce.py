@@ -24,7 +24,9 @@ applied to the ``--scale`` training preset.
 Writes ``<run-dir>/<suite>-<observation>-<scale>/results-<split>/``: ``table.md`` (the paper's
 Table 1 rows and per-task meta-LfO, Table 2), ``results.json`` (every row and every (task, seed)
 result), figures (success against online episodes, meta-LfO's returns per task, meta-IL against updates,
-per-task bars, t-SNE of the generated adapters); ``--docs`` also writes them to ``docs/results/reproduce/``, which
+per-task bars, t-SNE of the generated adapters; on PointMaze the goal probe of
+:mod:`torchrl_hdt.train.probe`, and what measuring the table cost, offline and adaptation, as each
+part recorded it when it ran); ``--docs`` also writes them to ``docs/results/reproduce/``, which
 ``--summary`` reads. Runs of method subsets build one table: the methods of an earlier run stay in
 it, a method run again replaces its row (:mod:`torchrl_hdt.train.comparison`; each row keeps the
 machine it was measured on).
@@ -57,6 +59,7 @@ from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.figures import generated_adapters, plot_tsne
 from torchrl_hdt.train.methods import ABLATIONS, BASELINES, METHODS, SCALES, get_method
 from torchrl_hdt.train.pipeline import run_main, run_offline
+from torchrl_hdt.train.probe import goal_probe
 from torchrl_hdt.train.protocol import SPLITS, evenly_spaced, task_splits
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 from torchrl_hdt.train.selection import LFO_RULES, rule_settings
@@ -187,8 +190,8 @@ def _compare(args, p: Plan) -> dict:
     logger = make_logger(base.log.logger, root, "logs")  # log.logger=tensorboard|wandb|mlflow
     progress = not args.quiet
     rows, raw = [], {}
-    timing, adapt_seconds, train_evaluated = {}, {}, {}
-    tsne = None
+    timing, offline_seconds, adapt_seconds, train_evaluated = {}, {}, {}, {}
+    tsne = probe = None
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
         cfg = base.replace(model=method.model(args.scale), **method.settings)
@@ -228,10 +231,14 @@ def _compare(args, p: Plan) -> dict:
         if tsne is None and method.name == "hdt" and off.hypernet is not None and method.init == "hypernet" \
                 and is_main():
             demos = {t.name: demo_without_actions(off.dataset.demos(t.name)[0]) for t in suite.tasks}
-            path, tsne = plot_tsne(generated_adapters(off.hypernet, demos), split_of, out / "tsne_adapters.png",
-                                   f"generated adapters, {name}")
+            adapters = generated_adapters(off.hypernet, demos)
+            path, tsne = plot_tsne(adapters, split_of, out / "tsne_adapters.png", f"generated adapters, {name}")
+            probe = _goal_probes(suite, off.splits, {"generated adapters": adapters,
+                                                     "demo's last observation": {n: d["observation"][-1]
+                                                                                 for n, d in demos.items()}})
         train_evaluated[method.label] = train_eval
         timing[method.label] = round(time.perf_counter() - tic, 1)
+        offline_seconds[method.label] = {k: v if v is None else round(v, 1) for k, v in off.seconds.items()}
         adapt_seconds[method.label] = round(sum(r.wall_s for rs in spent for r in rs), 1)
 
     if not is_main():  # under torchrun: rank 0 writes the tables and figures
@@ -241,8 +248,9 @@ def _compare(args, p: Plan) -> dict:
             "splits": {k: [t.name for t in v] for k, v in splits.items()},
             "config": base.to_dict(), "overrides": args.overrides, "rules": {r: LFO_RULES[r] for r in args.rules},
             "machine": machine_summary(), "machines": {label: machine_summary() for label in raw},
-            "torch_threads": torch.get_num_threads(), "wall_time_s": timing, "adaptation_seconds": adapt_seconds,
-            "tsne": tsne}
+            "torch_threads": torch.get_num_threads(), "wall_time_s": timing, "offline_seconds": offline_seconds,
+            "adaptation_seconds": adapt_seconds,
+            "tsne": tsne, "goal_probe": probe}
     # earlier runs of other methods on this run directory stay in its table (a method's row is replaced)
     tsne_figure = out / "tsne_adapters.png"
     result, text = update_comparison({"meta": meta, "rows": rows, "results": raw}, out)
@@ -250,6 +258,18 @@ def _compare(args, p: Plan) -> dict:
     if args.docs:
         update_comparison(result, DOCS, stem=f"{name}-{args.split}", tsne=tsne_figure)
     return result
+
+
+def _goal_probes(suite: Suite, splits: dict, features: dict[str, dict]) -> dict | None:
+    """Per kind of features, how well a linear probe fit on the training tasks reads held-out
+    tasks' goals from them (:func:`~torchrl_hdt.train.probe.goal_probe`; suites whose tasks name a
+    goal cell, i.e. PointMaze; ``None`` otherwise)."""
+    goals = {t.name: torch.tensor(t.params["goal"], dtype=torch.float64) for t in suite.tasks if "goal" in t.params}
+    if not goals:
+        return None
+    fit = [t.name for t in splits["train"]]
+    held_out = {k: [t.name for t in v] for k, v in splits.items() if k != "train"}
+    return {kind: goal_probe(f, goals, fit, held_out) for kind, f in features.items()}
 
 
 def _finetuned(off, suite: Suite) -> tuple[int, float]:

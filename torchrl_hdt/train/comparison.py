@@ -29,14 +29,14 @@ from torchrl_hdt.train.figures import plot_curves, plot_online_returns, plot_per
 from torchrl_hdt.train.runner import TaskResult
 from torchrl_hdt.train.tables import markdown_per_task, markdown_table, per_task, summarize_row
 
-__all__ = ["merge_comparisons", "labels", "write_comparison", "update_comparison"]
+__all__ = ["merge_comparisons", "labels", "measured_seconds", "write_comparison", "update_comparison"]
 
 #: what a comparison is of: only comparisons that agree on these merge
 IDENTITY = ("suite", "observation", "scale", "split")
 #: what a row says of itself besides its results (kept from the newer run when rows merge)
 ROW_LABELS = ("suite", "observation", "scale", "method", "rule", "split", "finetuned", "finetuned_percent")
 #: per-method dictionaries of ``meta`` (merged by label)
-PER_METHOD = ("train_tasks_evaluated", "wall_time_s", "adaptation_seconds", "machines")
+PER_METHOD = ("train_tasks_evaluated", "wall_time_s", "offline_seconds", "adaptation_seconds", "machines")
 
 
 def labels(comparison: dict) -> list[str]:
@@ -73,7 +73,8 @@ def merge_comparisons(old: dict, new: dict) -> dict:
         if then and now and then != now and kept:
             meta["machines"][label] = f"{now} ({', '.join(ran)}); {then} ({', '.join(kept)})"
     meta["tasks"] = list(dict.fromkeys([*old_meta.get("tasks", []), *new_meta.get("tasks", [])]))
-    meta["tsne"] = new_meta.get("tsne") or old_meta.get("tsne")
+    for key in ("tsne", "goal_probe"):  # drawn by the run that trained HDT: the newest such run's
+        meta[key] = new_meta.get(key) or old_meta.get(key)
     return {"meta": meta, "rows": list(rows.values()), "results": {label: results[label] for label in rows}}
 
 
@@ -94,15 +95,56 @@ def _task_results(comparison: dict, setting: str) -> dict[str, list[TaskResult]]
             for label in labels(comparison) if comparison["results"][label].get(setting)}
 
 
+def measured_seconds(meta: dict) -> dict:
+    """What measuring a comparison cost, from what every part recorded when it ran (so a table
+    rendered again from cached checkpoints and results still says it): ``offline``, every offline
+    stage's training time, each checkpoint counted once however many methods share it (``None``
+    when a method's stages predate that record), ``adaptation``, every (task, seed) result's, and
+    their ``total`` (``None`` with ``offline``).
+
+    Examples:
+        >>> measured_seconds({"offline_seconds": {"HDT": {"pretrain-a/pretrain": 60.0, "hypernet-b/hypernet": 30.0},
+        ...                                       "DT": {"pretrain-a/pretrain": 60.0}},
+        ...                   "adaptation_seconds": {"HDT": 20.0, "DT": 10.0}})
+        {'offline': 90.0, 'adaptation': 30.0, 'total': 120.0}
+    """
+    adaptation = meta.get("adaptation_seconds", {})
+    per_method = meta.get("offline_seconds", {})
+    stages = {k: v for label in adaptation for k, v in (per_method.get(label) or {}).items()}
+    recorded = all(per_method.get(label) for label in adaptation) and None not in stages.values()
+    offline = round(sum(stages.values()), 1) if recorded else None
+    spent = round(sum(adaptation.values()), 1)
+    return {"offline": offline, "adaptation": spent, "total": None if offline is None else round(offline + spent, 1)}
+
+
 def _provenance(meta: dict) -> str:
     by_machine: dict[str, list[str]] = {}
     for label, machine in meta.get("machines", {}).items():
         by_machine.setdefault(machine, []).append(label)
     machines = (next(iter(by_machine)) if len(by_machine) == 1 else
                 "; ".join(f"{', '.join(ls)}: {m}" for m, ls in by_machine.items()))
-    return (f"{machines}; wall time of the run that measured each method (s): {meta.get('wall_time_s', {})}; "
-            f"adaptation time, summed over every (task, seed) result whenever it ran (s): "
-            f"{meta.get('adaptation_seconds', {})}")
+    cost = measured_seconds(meta)
+    offline = {label: None if None in stages.values() else round(sum(stages.values()), 1)
+               for label, stages in meta.get("offline_seconds", {}).items()}
+    return (f"{machines}; measured cost, as each part recorded it when it ran (s): offline stages "
+            f"{cost['offline'] if cost['offline'] is not None else 'not recorded for every method'} (each "
+            f"checkpoint once), adaptation {cost['adaptation']}, total {cost['total']}; per method, offline "
+            f"stages (s, a shared pre-trained DT in each): {offline}; adaptation, summed over every (task, seed) "
+            f"result (s): {meta.get('adaptation_seconds', {})}; wall time of the last run over each method, "
+            f"cached parts included (s): {meta.get('wall_time_s', {})}")
+
+
+def _probe_text(probe: dict | None) -> str:
+    """The goal probe (:func:`~torchrl_hdt.train.probe.goal_probe`) as a markdown table."""
+    if not probe:
+        return ""
+    groups = [g for g in next(iter(probe.values())) if g not in ("alpha", "chance")]
+    lines = ["| features | " + " | ".join(groups) + " |", "| --- |" + " --- |" * len(groups)]
+    for kind, out in probe.items():
+        lines.append(f"| {kind} | " + " | ".join(f"{out[g]:.2f} (chance {out['chance'][g]:.2f})" for g in groups) + " |")
+    return ("\nGoal probe: mean distance (maze cells) between each task's goal and a ridge regression's "
+            "prediction of it from the features, fit on the training tasks (train_loo: each predicted by the "
+            "fit on the others); chance predicts the training tasks' mean goal\n\n" + "\n".join(lines) + "\n")
 
 
 def _stored(directory: Path, stem: str) -> tuple[Path, Path]:
@@ -140,7 +182,8 @@ def write_comparison(comparison: dict, directory: str | Path, stem: str = "", ts
     if tsne is not None and Path(tsne).is_file() and Path(tsne) != path("tsne_adapters", ".png"):
         shutil.copyfile(tsne, path("tsne_adapters", ".png"))
     text = (f"# {title}\n\n{_provenance(meta)}\n\n{markdown_table(comparison['rows'])}\n\n"
-            f"Per task, meta-LfO: success before → after (data efficiency)\n\n{markdown_per_task(tables)}\n")
+            f"Per task, meta-LfO: success before → after (data efficiency)\n\n{markdown_per_task(tables)}\n"
+            + _probe_text(meta.get("goal_probe")))
     json_path, md_path = _stored(directory, stem)
     write_json(json_path, {**comparison, "per_task": tables})
     write_text(md_path, text)
