@@ -126,9 +126,12 @@ def _provenance(meta: dict) -> str:
     cost = measured_seconds(meta)
     offline = {label: None if None in stages.values() else round(sum(stages.values()), 1)
                for label, stages in meta.get("offline_seconds", {}).items()}
+    recorded = cost["offline"] is not None
+    offline_text = (f"{cost['offline']} (each checkpoint once)" if recorded else
+                    "not recorded for every method (checkpoints written before the record)")
     return (f"{machines}; measured cost, as each part recorded it when it ran (s): offline stages "
-            f"{cost['offline'] if cost['offline'] is not None else 'not recorded for every method'} (each "
-            f"checkpoint once), adaptation {cost['adaptation']}, total {cost['total']}; per method, offline "
+            f"{offline_text}, adaptation {cost['adaptation']}, total {cost['total'] if recorded else 'unknown'}; "
+            f"per method, offline "
             f"stages (s, a shared pre-trained DT in each): {offline}; adaptation, summed over every (task, seed) "
             f"result (s): {meta.get('adaptation_seconds', {})}; wall time of the last run over each method, "
             f"cached parts included (s): {meta.get('wall_time_s', {})}")
