@@ -14,14 +14,15 @@ def comparison(methods: dict[str, float], machine: str, tasks=("t1", "t2"), seed
     """One run's comparison: per method label, every (task, seed) meta-LfO result succeeds at ``after``."""
     rows, results = [], {}
     for label, after in methods.items():
-        lfo = [TaskResult(t, s, "meta-lfo", 0.1, after, first_success=3, curve=[(10, 0.2), (20, after)])
+        lfo = [TaskResult(t, s, "meta-lfo", 0.1, after, first_success=3, curve=[(10, 0.2), (20, after)], wall_s=2.0)
                for t in tasks for s in seeds]
-        il = [TaskResult(t, s, "meta-il", 0.1, after, curve=[(0, 0.1), (5, 0.3), (50, after)]) for t in tasks for s in seeds]
+        il = [TaskResult(t, s, "meta-il", 0.1, after, curve=[(0, 0.1), (5, 0.3), (50, after)], wall_s=1.0)
+              for t in tasks for s in seeds]
         rows.append({**summarize_row({"meta-lfo": lfo, "meta-il": il}, method=label, rule="reward", **META),
                      "label": label})
         results[label] = {"meta-lfo": [r.to_dict() for r in lfo], "meta-il": [r.to_dict() for r in il]}
     meta = dict(META, tasks=list(tasks), machines={m: machine for m in methods}, wall_time_s={m: 1.0 for m in methods},
-                adaptation_seconds={m: 2.0 for m in methods}, train_tasks_evaluated={m: [] for m in methods}, tsne=None)
+                train_tasks_evaluated={m: [] for m in methods}, tsne=None)
     return {"meta": meta, "rows": rows, "results": results}
 
 
@@ -135,21 +136,32 @@ def test_no_ft_comes_from_the_setting_with_more_seeds():
     assert summarize_row({"meta-il": il[:1], "meta-lfo": lfo}, method="HDT", **META)["no_ft"] == 0.9
 
 
-def test_the_measured_cost_counts_a_shared_checkpoint_once_and_survives_merges(tmp_path):
-    old = comparison({"HDT": 0.5, "DT": 0.4}, "cpu")
+def test_the_measured_cost_counts_a_shared_checkpoint_and_result_once_and_survives_merges(tmp_path):
+    old = comparison({"HDT": 0.5, "DT": 0.4}, "cpu")  # 2 tasks x 2 seeds: 4 s of meta-IL, 8 s of meta-LfO each
     old["meta"]["offline_seconds"] = {"HDT": {"pretrain-a/pretrain": 60.0, "hypernet-b/hypernet": 30.0},
                                       "DT": {"pretrain-a/pretrain": 60.0}}
+    old["meta"]["adaptation_seconds"] = {"HDT": 1.0}  # how tables stored it before: dropped on merge
     new = comparison({"BC": 0.7}, "cpu")
     new["meta"]["offline_seconds"] = {"BC": {"bc-c/offline-bc": 5.0}}
     merged = merge_comparisons(old, new)
-    assert measured_seconds(merged["meta"]) == {"offline": 95.0, "adaptation": 6.0, "total": 101.0}
+    cost = measured_seconds(merged)
+    assert {k: cost[k] for k in ("offline", "adaptation", "total")} == {"offline": 95.0, "adaptation": 36.0, "total": 131.0}
+    assert cost["per_method"]["DT"] == {"offline": 60.0, "adaptation": 12.0} and "adaptation_seconds" not in merged["meta"]
     text = write_comparison(merged, tmp_path)
-    assert "offline stages 95.0 (each checkpoint once), adaptation 6.0, total 101.0" in text
-    assert "{'HDT': 90.0, 'DT': 60.0, 'BC': 5.0}" in text
+    assert "offline stages 95.0 (each checkpoint once), adaptation 36.0 (every (task, seed) result once), total 131.0" in text
+    assert "{'HDT': (90.0, 12.0), 'DT': (60.0, 12.0), 'BC': (5.0, 12.0)}" in text
+    # a second meta-LfO rule's row of one method shares its meta-IL results: counted once
+    twin = comparison({"HDT [success]": 0.6}, "cpu")
+    twin["rows"][0]["method"] = "HDT"  # its offline stages are HDT's
+    twin["results"]["HDT [success]"]["meta-il"] = merged["results"]["HDT"]["meta-il"]
+    twin_cost = measured_seconds(merge_comparisons(merged, twin))
+    assert twin_cost["adaptation"] == 36.0 + 8.0 and twin_cost["per_method"]["HDT [success]"]["offline"] == 90.0
     new["meta"]["offline_seconds"] = {"BC": {"bc-c/offline-bc": None}}  # a checkpoint from before the record
-    assert measured_seconds(merge_comparisons(old, new)["meta"])["offline"] is None
-    del new["meta"]["offline_seconds"]  # a table stored before the record: no method's offline cost
-    assert measured_seconds(merge_comparisons(old, new)["meta"]) == {"offline": None, "adaptation": 6.0, "total": None}
+    assert measured_seconds(merge_comparisons(old, new))["offline"] is None
+    del new["meta"]["offline_seconds"]  # a table stored before the record: no offline cost for BC
+    cost = measured_seconds(merge_comparisons(old, new))
+    assert cost["offline"] is None and cost["total"] is None and cost["adaptation"] == 36.0
+    assert "not recorded for every method" in write_comparison(merge_comparisons(old, new), tmp_path / "old")
 
 
 def test_the_goal_probe_is_tabled_and_kept_by_a_run_without_one(tmp_path):

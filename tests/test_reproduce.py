@@ -47,7 +47,7 @@ def test_every_method_and_rule_gets_a_row(run):
     assert all(v > 0 for stages in offline.values() for v in stages.values())
     pretrain = {label: next(k for k in stages if k.startswith("pretrain-")) for label, stages in offline.items()}
     assert pretrain["HDT"] == pretrain["HDT-Rand"] == pretrain["DT (full fine-tuning)"]  # one shared DT
-    assert measured_seconds(result["meta"])["total"] > measured_seconds(result["meta"])["offline"] > 0
+    assert measured_seconds(result)["total"] > measured_seconds(result)["offline"] > 0
     for figure in ("lfo_success_vs_episodes.png", "lfo_per_task.png", "il_success_vs_updates.png", "tsne_adapters.png"):
         assert (out / figure).stat().st_size > 5_000, figure
     assert result["meta"]["tsne"]["tasks"] == 60
@@ -63,12 +63,13 @@ def test_every_method_and_rule_gets_a_row(run):
 def test_rerun_trains_nothing_and_gives_the_same_rows(run):
     run_dir, first = run
     out = run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json"
-    rows, meta = json.loads(out.read_text())["rows"], json.loads(out.read_text())["meta"]
+    first_result = json.loads(out.read_text())
+    rows = first_result["rows"]
     again = reproduce(run_dir)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "iterations in" not in again.stderr  # every stage and result read back
     assert json.loads(out.read_text())["rows"] == rows
-    assert measured_seconds(json.loads(out.read_text())["meta"]) == measured_seconds(meta)  # cost as measured
+    assert measured_seconds(json.loads(out.read_text())) == measured_seconds(first_result)  # cost as measured
     assert first.stdout.split("wall time")[1].split("\n", 1)[1] == again.stdout.split("wall time")[1].split("\n", 1)[1]
 
 

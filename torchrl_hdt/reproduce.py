@@ -190,7 +190,7 @@ def _compare(args, p: Plan) -> dict:
     logger = make_logger(base.log.logger, root, "logs")  # log.logger=tensorboard|wandb|mlflow
     progress = not args.quiet
     rows, raw = [], {}
-    timing, offline_seconds, adapt_seconds, train_evaluated = {}, {}, {}, {}
+    timing, offline_seconds, train_evaluated = {}, {}, {}
     tsne = probe = None
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
@@ -219,12 +219,10 @@ def _compare(args, p: Plan) -> dict:
         labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
                       split=args.split, finetuned=finetuned, finetuned_percent=round(percent, 3))
         rules = args.rules if "meta-lfo" in args.settings and "meta-lfo" in method.adapts else [None]
-        spent = list(shared.values())  # every result once, for the adaptation time
         for rule in rules:
             results = dict(shared)
             if rule is not None:
                 results["meta-lfo"] = run("meta-lfo", tasks, args.seeds, c=cfg.replace(lfo=rule_settings(rule, cfg.lfo.episodes_per_iteration)))
-                spent.append(results["meta-lfo"])
             label = method.label + (f" [{rule}]" if rule and len(rules) > 1 else "")
             rows.append({**summarize_row(results, rule=rule, **labels), "label": label})
             raw[label] = {k: [r.to_dict() for r in v] for k, v in results.items()}
@@ -239,7 +237,6 @@ def _compare(args, p: Plan) -> dict:
         train_evaluated[method.label] = train_eval
         timing[method.label] = round(time.perf_counter() - tic, 1)
         offline_seconds[method.label] = {k: v if v is None else round(v, 1) for k, v in off.seconds.items()}
-        adapt_seconds[method.label] = round(sum(r.wall_s for rs in spent for r in rs), 1)
 
     if not is_main():  # under torchrun: rank 0 writes the tables and figures
         return {"rows": rows}
@@ -249,7 +246,6 @@ def _compare(args, p: Plan) -> dict:
             "config": base.to_dict(), "overrides": args.overrides, "rules": {r: LFO_RULES[r] for r in args.rules},
             "machine": machine_summary(), "machines": {label: machine_summary() for label in raw},
             "torch_threads": torch.get_num_threads(), "wall_time_s": timing, "offline_seconds": offline_seconds,
-            "adaptation_seconds": adapt_seconds,
             "tsne": tsne, "goal_probe": probe}
     # earlier runs of other methods on this run directory stay in its table (a method's row is replaced)
     tsne_figure = out / "tsne_adapters.png"

@@ -21,6 +21,7 @@ Examples:
 """
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -36,7 +37,7 @@ IDENTITY = ("suite", "observation", "scale", "split")
 #: what a row says of itself besides its results (kept from the newer run when rows merge)
 ROW_LABELS = ("suite", "observation", "scale", "method", "rule", "split", "finetuned", "finetuned_percent")
 #: per-method dictionaries of ``meta`` (merged by label)
-PER_METHOD = ("train_tasks_evaluated", "wall_time_s", "offline_seconds", "adaptation_seconds", "machines")
+PER_METHOD = ("train_tasks_evaluated", "wall_time_s", "offline_seconds", "machines")
 
 
 def labels(comparison: dict) -> list[str]:
@@ -72,6 +73,7 @@ def merge_comparisons(old: dict, new: dict) -> dict:
         then, now = old_meta.get("machines", {}).get(label), new_meta.get("machines", {}).get(label)
         if then and now and then != now and kept:
             meta["machines"][label] = f"{now} ({', '.join(ran)}); {then} ({', '.join(kept)})"
+    meta.pop("adaptation_seconds", None)  # stored before it was derived from the results (measured_seconds)
     meta["tasks"] = list(dict.fromkeys([*old_meta.get("tasks", []), *new_meta.get("tasks", [])]))
     for key in ("tsne", "goal_probe"):  # drawn by the run that trained HDT: the newest such run's
         meta[key] = new_meta.get(key) or old_meta.get(key)
@@ -95,46 +97,60 @@ def _task_results(comparison: dict, setting: str) -> dict[str, list[TaskResult]]
             for label in labels(comparison) if comparison["results"][label].get(setting)}
 
 
-def measured_seconds(meta: dict) -> dict:
+def measured_seconds(comparison: dict) -> dict:
     """What measuring a comparison cost, from what every part recorded when it ran (so a table
-    rendered again from cached checkpoints and results still says it): ``offline``, every offline
+    rendered again from cached checkpoints and results still says it).
+
+    Returns ``{"offline", "adaptation", "total", "per_method"}``: ``offline``, every offline
     stage's training time, each checkpoint counted once however many methods share it (``None``
-    when a method's stages predate that record), ``adaptation``, every (task, seed) result's, and
-    their ``total`` (``None`` with ``offline``).
+    when a method's stages predate that record); ``adaptation``, every (task, seed) result's own
+    ``wall_s``, each result once (rows of one method under several meta-LfO rules share their
+    meta-IL results); ``total``, their sum (``None`` with ``offline``); ``per_method``:
+    ``{label: {"offline", "adaptation"}}`` (a shared pre-trained DT in each of its methods; the
+    offline stages are recorded by method, ``row["method"]``, and shared by its rows of several rules).
 
     Examples:
-        >>> measured_seconds({"offline_seconds": {"HDT": {"pretrain-a/pretrain": 60.0, "hypernet-b/hypernet": 30.0},
-        ...                                       "DT": {"pretrain-a/pretrain": 60.0}},
-        ...                   "adaptation_seconds": {"HDT": 20.0, "DT": 10.0}})
+        >>> result = lambda s: {"task": "t", "seed": 0, "setting": "meta-il", "wall_s": s}
+        >>> cost = measured_seconds({"rows": [{"label": "HDT"}, {"label": "DT"}],
+        ...     "results": {"HDT": {"meta-il": [result(20.0)]}, "DT": {"meta-il": [result(10.0)]}},
+        ...     "meta": {"offline_seconds": {"HDT": {"pretrain-a/pretrain": 60.0, "hypernet-b/hypernet": 30.0},
+        ...                                  "DT": {"pretrain-a/pretrain": 60.0}}}})
+        >>> {k: cost[k] for k in ("offline", "adaptation", "total")}
         {'offline': 90.0, 'adaptation': 30.0, 'total': 120.0}
     """
-    adaptation = meta.get("adaptation_seconds", {})
-    per_method = meta.get("offline_seconds", {})
-    stages = {k: v for label in adaptation for k, v in (per_method.get(label) or {}).items()}
-    recorded = all(per_method.get(label) for label in adaptation) and None not in stages.values()
-    offline = round(sum(stages.values()), 1) if recorded else None
-    spent = round(sum(adaptation.values()), 1)
-    return {"offline": offline, "adaptation": spent, "total": None if offline is None else round(offline + spent, 1)}
+    per_method, all_stages, all_results = {}, {}, {}
+    recorded = comparison["meta"].get("offline_seconds", {})
+    for label, row in zip(labels(comparison), comparison["rows"]):
+        stages = recorded.get(row.get("method", label)) or {}  # by method: its rows of several rules share them
+        results = {json.dumps(r, sort_keys=True): r["wall_s"] for rs in comparison["results"][label].values() for r in rs}
+        known = bool(stages) and None not in stages.values()
+        per_method[label] = {"offline": round(sum(stages.values()), 1) if known else None,
+                             "adaptation": round(sum(results.values()), 1)}
+        all_stages.update(stages if known else {label: None})
+        all_results.update(results)
+    offline = None if None in all_stages.values() else round(sum(all_stages.values()), 1)
+    adaptation = round(sum(all_results.values()), 1)
+    return {"offline": offline, "adaptation": adaptation,
+            "total": None if offline is None else round(offline + adaptation, 1), "per_method": per_method}
 
 
-def _provenance(meta: dict) -> str:
+def _provenance(comparison: dict) -> str:
+    meta = comparison["meta"]
     by_machine: dict[str, list[str]] = {}
     for label, machine in meta.get("machines", {}).items():
         by_machine.setdefault(machine, []).append(label)
     machines = (next(iter(by_machine)) if len(by_machine) == 1 else
                 "; ".join(f"{', '.join(ls)}: {m}" for m, ls in by_machine.items()))
-    cost = measured_seconds(meta)
-    offline = {label: None if None in stages.values() else round(sum(stages.values()), 1)
-               for label, stages in meta.get("offline_seconds", {}).items()}
+    cost = measured_seconds(comparison)
     recorded = cost["offline"] is not None
     offline_text = (f"{cost['offline']} (each checkpoint once)" if recorded else
                     "not recorded for every method (checkpoints written before the record)")
+    per_method = {label: (c["offline"], c["adaptation"]) for label, c in cost["per_method"].items()}
     return (f"{machines}; measured cost, as each part recorded it when it ran (s): offline stages "
-            f"{offline_text}, adaptation {cost['adaptation']}, total {cost['total'] if recorded else 'unknown'}; "
-            f"per method, offline "
-            f"stages (s, a shared pre-trained DT in each): {offline}; adaptation, summed over every (task, seed) "
-            f"result (s): {meta.get('adaptation_seconds', {})}; wall time of the last run over each method, "
-            f"cached parts included (s): {meta.get('wall_time_s', {})}")
+            f"{offline_text}, adaptation {cost['adaptation']} (every (task, seed) result once), total "
+            f"{cost['total'] if recorded else 'unknown'}; per method (offline stages, a shared pre-trained DT in "
+            f"each; adaptation) (s): {per_method}; wall time of the last run over each method, cached parts "
+            f"included (s): {meta.get('wall_time_s', {})}")
 
 
 def _probe_text(probe: dict | None) -> str:
@@ -184,7 +200,7 @@ def write_comparison(comparison: dict, directory: str | Path, stem: str = "", ts
                     "adapter updates on the demonstration", "greedy success rate")
     if tsne is not None and Path(tsne).is_file() and Path(tsne) != path("tsne_adapters", ".png"):
         shutil.copyfile(tsne, path("tsne_adapters", ".png"))
-    text = (f"# {title}\n\n{_provenance(meta)}\n\n{markdown_table(comparison['rows'])}\n\n"
+    text = (f"# {title}\n\n{_provenance(comparison)}\n\n{markdown_table(comparison['rows'])}\n\n"
             f"Per task, meta-LfO: success before → after (data efficiency)\n\n{markdown_per_task(tables)}\n"
             + _probe_text(meta.get("goal_probe")))
     json_path, md_path = _stored(directory, stem)
