@@ -73,6 +73,21 @@ def test_rerun_trains_nothing_and_gives_the_same_rows(run):
     assert first.stdout.split("wall time")[1].split("\n", 1)[1] == again.stdout.split("wall time")[1].split("\n", 1)[1]
 
 
+def test_docs_take_only_the_methods_a_run_measured(run, tmp_path):
+    run_dir, _ = run  # its run directory holds every method's rows
+    for method in ("dt", "hdt"):  # both read back from the run directory
+        proc = reproduce(run_dir, "--methods", method, "--docs", str(tmp_path))
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        stored = json.loads((tmp_path / "pointmaze-goal-observable-tiny-test.json").read_text())
+        if method == "dt":  # the earlier runs' other methods stayed out, and no t-SNE was drawn by this run
+            assert {r["method"] for r in stored["rows"]} == {"DT (full fine-tuning)"}
+            assert not list(tmp_path.glob("*tsne*"))
+    assert {r["method"] for r in stored["rows"]} == {"DT (full fine-tuning)", "HDT"}
+    assert (tmp_path / "pointmaze-goal-observable-tiny-test-tsne_adapters.png").is_file() and stored["meta"]["goal_probe"]
+    run_table = json.loads((run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json").read_text())
+    assert len(run_table["rows"]) == len(METHODS) * len(LFO_RULES)  # the run directory keeps every method
+
+
 def test_summary_reads_stored_rows(run, tmp_path):
     run_dir, _ = run
     out = run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json"

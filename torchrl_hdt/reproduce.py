@@ -26,8 +26,8 @@ Table 1 rows and per-task meta-LfO, Table 2), ``results.json`` (every row and ev
 result), figures (success against online episodes, meta-LfO's returns per task, meta-IL against updates,
 per-task bars, t-SNE of the generated adapters; on PointMaze the goal probe of
 :mod:`torchrl_hdt.train.probe`, and what measuring the table cost, offline and adaptation, as each
-part recorded it when it ran); ``--docs`` also writes them to ``docs/results/reproduce/``, which
-``--summary`` reads. Runs of method subsets build one table: the methods of an earlier run stay in
+part recorded it when it ran); ``--docs`` also merges this run's methods (not the rows earlier
+runs left in the run directory) into ``docs/results/reproduce/``, which ``--summary`` reads. Runs of method subsets build one table: the methods of an earlier run stay in
 it, a method run again replaces its row (:mod:`torchrl_hdt.train.comparison`; each row keeps the
 machine it was measured on).
 """
@@ -102,7 +102,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--run-dir", default="runs/reproduce", help="data, checkpoints, results (default: runs/reproduce)")
     p.add_argument("--workers", type=int, default=2, help="expert collection processes")
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
-    p.add_argument("--docs", action="store_true", help="also write the tables and figures to docs/results/reproduce/")
+    p.add_argument("--docs", nargs="?", const=DOCS, default=None, type=Path, metavar="DIR",
+                   help="also merge this run's rows, tables and figures into DIR (default: docs/results/reproduce/, "
+                        "which --summary reads)")
     p.add_argument("--summary", action="store_true", help="print the stored tables, train nothing")
     p.add_argument("--json", action="store_true", help="with --summary: one JSON object {'rows': [...]}")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -249,10 +251,11 @@ def _compare(args, p: Plan) -> dict:
             "tsne": tsne, "goal_probe": probe}
     # earlier runs of other methods on this run directory stay in its table (a method's row is replaced)
     tsne_figure = out / "tsne_adapters.png"
-    result, text = update_comparison({"meta": meta, "rows": rows, "results": raw}, out)
+    new = {"meta": meta, "rows": rows, "results": raw}
+    result, text = update_comparison(new, out)
     print(text)
-    if args.docs:
-        update_comparison(result, DOCS, stem=f"{name}-{args.split}", tsne=tsne_figure)
+    if args.docs:  # this run's methods only: the rows earlier runs left in the run directory stay out
+        update_comparison(new, args.docs, stem=f"{name}-{args.split}", tsne=tsne_figure if tsne else None)
     return result
 
 
