@@ -27,7 +27,8 @@ result), figures (success against online episodes, meta-LfO's returns per task, 
 per-task bars, t-SNE of the generated adapters; on PointMaze the goal probe of
 :mod:`torchrl_hdt.train.probe`, and what measuring the table cost, offline and adaptation, as each
 part recorded it when it ran); ``--docs`` also merges this run's methods (not the rows earlier
-runs left in the run directory) into ``docs/results/reproduce/``, which ``--summary`` reads. Runs of method subsets build one table: the methods of an earlier run stay in
+runs left in the run directory) into ``docs/results/reproduce/``, which ``--summary`` reads.
+Runs of method subsets build one table: the methods of an earlier run stay in
 it, a method run again replaces its row (:mod:`torchrl_hdt.train.comparison`; each row keeps the
 machine it was measured on).
 """
@@ -193,7 +194,7 @@ def _compare(args, p: Plan) -> dict:
     progress = not args.quiet
     rows, raw = [], {}
     timing, offline_seconds, train_evaluated = {}, {}, {}
-    tsne = probe = None
+    tsne = probe = tsne_figure = None
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
         cfg = base.replace(model=method.model(args.scale), **method.settings)
@@ -232,7 +233,7 @@ def _compare(args, p: Plan) -> dict:
                 and is_main():
             demos = {t.name: demo_without_actions(off.dataset.demos(t.name)[0]) for t in suite.tasks}
             adapters = generated_adapters(off.hypernet, demos)
-            path, tsne = plot_tsne(adapters, split_of, out / "tsne_adapters.png", f"generated adapters, {name}")
+            tsne_figure, tsne = plot_tsne(adapters, split_of, out / "tsne_adapters.png", f"generated adapters, {name}")
             probe = _goal_probes(suite, off.splits, {"generated adapters": adapters,
                                                      "demo's last observation": {n: d["observation"][-1]
                                                                                  for n, d in demos.items()}})
@@ -250,12 +251,11 @@ def _compare(args, p: Plan) -> dict:
             "torch_threads": torch.get_num_threads(), "wall_time_s": timing, "offline_seconds": offline_seconds,
             "tsne": tsne, "goal_probe": probe}
     # earlier runs of other methods on this run directory stay in its table (a method's row is replaced)
-    tsne_figure = out / "tsne_adapters.png"
     new = {"meta": meta, "rows": rows, "results": raw}
     result, text = update_comparison(new, out)
     print(text)
     if args.docs:  # this run's methods only: the rows earlier runs left in the run directory stay out
-        update_comparison(new, args.docs, stem=f"{name}-{args.split}", tsne=tsne_figure if tsne else None)
+        update_comparison(new, args.docs, stem=f"{name}-{args.split}", tsne=tsne_figure)
     return result
 
 

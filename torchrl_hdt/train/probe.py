@@ -75,10 +75,11 @@ def goal_probe(features: dict[str, torch.Tensor], goals: dict[str, torch.Tensor]
     fit = list(fit)
     if len(fit) < 3:
         raise ValueError(f"a goal probe needs at least 3 tasks to fit on, got {len(fit)}")
-    missing = sorted({*fit, *(t for ts in held_out.values() for t in ts)} - (features.keys() & goals.keys()))
+    held = {t for ts in held_out.values() for t in ts}
+    missing = sorted({*fit, *held} - (features.keys() & goals.keys()))
     if missing:
         raise ValueError(f"no features or goal for tasks {missing}")
-    overlap = sorted(set(fit) & {t for ts in held_out.values() for t in ts})
+    overlap = sorted(set(fit) & held)
     if overlap:
         raise ValueError(f"tasks {overlap} are both fit on and held out")
     x = torch.stack([features[t].double() for t in fit])
@@ -94,16 +95,16 @@ def goal_probe(features: dict[str, torch.Tensor], goals: dict[str, torch.Tensor]
     def error(pred: torch.Tensor, target: torch.Tensor) -> float:
         return round(float((pred - target).norm(dim=-1).mean()), 3)
 
-    alpha = min(ALPHAS, key=lambda a: error(ridge_fit(x, y, a)[1], y))  # chosen on the training tasks only
-    dual, loo = ridge_fit(x, y, alpha)
-    centre = x.mean(0)
+    fits = {a: ridge_fit(x, y, a) for a in ALPHAS}
+    alpha = min(ALPHAS, key=lambda a: error(fits[a][1], y))  # chosen on the training tasks only
+    dual, loo = fits[alpha]
     out, chance = {"alpha": alpha, "train_loo": error(loo, y)}, {"train_loo": error(_loo_mean(y), y)}
     for group, tasks in held_out.items():
         if not tasks:
             continue
         xs = (torch.stack([features[t].double() for t in tasks]) - loc) / scale
         target = torch.stack([goals[t].double() for t in tasks])
-        out[group] = error((xs - centre) @ (x - centre).T @ dual + y.mean(0), target)
+        out[group] = error(xs @ x.T @ dual + y.mean(0), target)  # x is centred: its kernel is ridge_fit's
         chance[group] = error(y.mean(0).expand_as(target), target)
     out["chance"] = chance
     return out
