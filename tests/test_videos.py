@@ -1,4 +1,6 @@
 """Rollout videos: a PointMaze episode recorded through VideoRecorder into the run's logger."""
+import gc
+
 import pytest
 import torch
 
@@ -36,6 +38,35 @@ def test_the_same_seed_records_the_same_episode(actor):
     c = record_episodes(suite, "s3_2-g1_1", actor, 1.0, None, "x", seeds=(4,), context=4, render_size=SIZE,
                         max_steps=4)
     assert torch.equal(a, b) and not torch.equal(a, c)
+
+
+class _CollectsGarbage(torch.nn.Module):
+    """A window actor that runs the garbage collector before every step, where a long run's
+    collections may fall."""
+
+    def __init__(self, actor):
+        super().__init__()
+        self.actor = actor
+
+    def forward(self, td):
+        gc.collect()
+        return self.actor(td)
+
+
+def test_a_closed_env_collected_mid_episode_leaves_the_next_video_intact(actor):
+    """gymnasium leaves a closed env's MuJoCo render context to the garbage collector, which then
+    freed the framebuffers of the renderer current at that moment: black frames from the second
+    step on (seen only after hundreds of tests, when a collection fell inside an episode)."""
+    suite = PointMazeSuite()
+    gc.disable()  # the first env's garbage is collected inside the second episode, nowhere else
+    try:
+        record_episodes(suite, "s3_2-g1_1", actor, 1.0, None, "x", seeds=(3,), context=4, render_size=SIZE,
+                        max_steps=2)
+        frames = record_episodes(suite, "s3_2-g1_1", _CollectsGarbage(actor), 1.0, None, "x", seeds=(3,),
+                                 context=4, render_size=SIZE, max_steps=4)
+    finally:
+        gc.enable()
+    assert (frames.flatten(2).sum(-1) > 0).all(), "a black frame"
 
 
 def test_key_frames_and_bad_inputs(actor):

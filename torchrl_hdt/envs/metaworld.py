@@ -38,7 +38,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import TransformedEnv
 
-from torchrl_hdt.envs.suite import Suite, Task, register_suite, wrap_gym
+from torchrl_hdt.envs.suite import Suite, Task, free_render_contexts, register_suite, wrap_gym
 from torchrl_hdt.io import atomic_path
 
 __all__ = ["MetaWorldSuite", "MetaWorldExpert"]
@@ -132,6 +132,7 @@ class _MetaWorldGym(gymnasium.Env):
         return self.env.render()
 
     def close(self):
+        free_render_contexts(self.env.mujoco_renderer)
         self.env.close()
 
 

@@ -36,7 +36,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import TransformedEnv
 
-from torchrl_hdt.envs.suite import Suite, Task, register_suite, wrap_gym
+from torchrl_hdt.envs.suite import Suite, Task, free_render_contexts, register_suite, wrap_gym
 
 __all__ = ["PointMazeSuite", "PointMazeExpert", "PointMazeTaskWrapper", "cell_to_xy", "TRAIN_TASKS",
            "TEST_TASKS"]
@@ -120,6 +120,10 @@ class PointMazeTaskWrapper(gym.Wrapper):
         obs, reward, terminated, truncated, _ = self.env.step(action)
         return (self._obs(obs), float(reward), terminated, truncated,
                 {"success": np.array([reward > 0])})
+
+    def close(self):
+        free_render_contexts(self.env.unwrapped.point_env.mujoco_renderer)
+        super().close()
 
 
 def _bfs_next_cells(free: np.ndarray) -> np.ndarray:

@@ -38,7 +38,7 @@ from torchrl.data import Categorical
 from torchrl.envs import GymWrapper, StepCounter, TransformedEnv, default_info_dict_reader
 
 __all__ = ["Task", "Suite", "register_suite", "get_suite", "available_suites", "wrap_gym",
-           "seed_episodes"]
+           "seed_episodes", "free_render_contexts"]
 
 
 @dataclass(frozen=True)
@@ -202,6 +202,25 @@ def seed_episodes(env: TransformedEnv, seeds: list[int]) -> None:
     else:
         (seed,) = seeds
         env.set_seed(int(seed))
+
+
+def free_render_contexts(renderer) -> None:
+    """Frees the MuJoCo render contexts of a gymnasium ``MujocoRenderer``, each under its own
+    OpenGL context; call it before the env's ``close()``.
+
+    gymnasium's ``close()`` destroys every viewer's OpenGL context but leaves its ``MjrContext``
+    to the garbage collector, whose ``mjr_freeContext`` then deletes the framebuffers of whatever
+    context is current at that moment: another env's renderer, whose frames from then on come out
+    black (measured: a video recorded after a closed rendered env turned black from its second
+    frame when a collection fell inside its episode). Freeing twice is harmless.
+
+    Args:
+        renderer: a ``gymnasium.envs.mujoco.mujoco_rendering.MujocoRenderer`` (or ``None``: an
+            env made without ``render_mode``).
+    """
+    for viewer in getattr(renderer, "_viewers", {}).values():
+        viewer.make_context_current()
+        viewer.con.free()
 
 
 def _load_builtin() -> None:
