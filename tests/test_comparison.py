@@ -26,6 +26,13 @@ def comparison(methods: dict[str, float], machine: str, tasks=("t1", "t2"), seed
     return {"meta": meta, "rows": rows, "results": results}
 
 
+def test_a_table_without_meta_lfo_results_has_no_per_task_meta_lfo_section(tmp_path):
+    il_only = comparison({"BC": 0.7}, "cpu")
+    il_only["results"]["BC"].pop("meta-lfo")
+    assert "Per task, meta-LfO" not in write_comparison(il_only, tmp_path / "il")
+    assert "| t1 | 0.10 → 0.70" in write_comparison(comparison({"BC": 0.7}, "cpu"), tmp_path / "both")
+
+
 def test_a_later_run_replaces_its_methods_and_keeps_the_others():
     old = comparison({"HDT": 0.5, "PDT": 0.4}, "cpu A")
     new = comparison({"PDT": 0.9, "BC": 0.7}, "cpu B", tasks=("t2", "t3"))

@@ -200,9 +200,10 @@ def write_comparison(comparison: dict, directory: str | Path, stem: str = "", ts
                     "adapter updates on the demonstration", "greedy success rate")
     if tsne is not None and Path(tsne).is_file() and Path(tsne) != path("tsne_adapters", ".png"):
         shutil.copyfile(tsne, path("tsne_adapters", ".png"))
+    per_task_text = (f"Per task, meta-LfO: success before → after (data efficiency)\n\n{markdown_per_task(tables)}\n"
+                     if tables else "")  # none where no method of the table adapts online (BC, TD3+BC)
     text = (f"# {title}\n\n{_provenance(comparison)}\n\n{markdown_table(comparison['rows'])}\n\n"
-            f"Per task, meta-LfO: success before → after (data efficiency)\n\n{markdown_per_task(tables)}\n"
-            + _probe_text(meta.get("goal_probe")))
+            + per_task_text + _probe_text(meta.get("goal_probe")))
     json_path, md_path = _stored(directory, stem)
     write_json(json_path, {**comparison, "per_task": tables})
     write_text(md_path, text)
