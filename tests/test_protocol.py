@@ -78,6 +78,23 @@ def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch):
     assert not any(name in stats for name in validation)  # normalisation without them too
 
 
+def test_a_longer_pre_training_never_reads_back_the_hypernetwork_of_the_shorter_one(tmp_path):
+    """Iteration counts are not in the checkpoint keys (more iterations extend a stage), so the
+    hypernetwork's directory is the same after the DT is pre-trained further: it must refuse."""
+    from torchrl_hdt.train.pipeline import run_offline
+
+    cfg = get_training_preset("tiny")
+    common = dict(workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
+    run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
+    longer = cfg.replace(offline=dict(pretrain_iterations=cfg.offline.pretrain_iterations + 1))
+    with pytest.raises(ValueError, match=rf"hypernet\.pt was made from \{{'pretrain_iterations': {cfg.offline.pretrain_iterations}\}}"):
+        run_offline("pointmaze", longer, tmp_path, tmp_path / "data", **common)
+    for stale in (tmp_path / "checkpoints").glob("hypernet-*/hypernet*.pt"):  # what the message says to do
+        stale.unlink()
+    off = run_offline("pointmaze", longer, tmp_path, tmp_path / "data", **common)
+    assert sum(off.seconds.values()) > 0
+
+
 def test_a_changed_offline_setting_never_reuses_a_checkpoint(tmp_path):
     from torchrl_hdt.train.pipeline import run_offline
 

@@ -20,7 +20,7 @@ def make(seed=0):
     return net, opt, gen
 
 
-def run(directory, iterations=7, fail_at=None, interval=2):
+def run(directory, iterations=7, fail_at=None, interval=2, made_from=None):
     net, opt, gen = make()
     calls = []
 
@@ -35,7 +35,7 @@ def run(directory, iterations=7, fail_at=None, interval=2):
         calls.append(it)
         return {"loss": loss.item(), "extra": [it]}
 
-    stage = Stage("fit", directory, iterations, interval, progress=False)
+    stage = Stage("fit", directory, iterations, interval, progress=False, made_from=made_from)
     out = stage.run({"net": net, "opt": opt, "gen": GeneratorState(gen)}, step)
     return net, out, calls
 
@@ -229,3 +229,19 @@ def test_a_checkpoint_from_before_the_time_was_kept_reports_none(tmp_path, monke
     monkeypatch.setattr(module._Record, "state_dict", old)
     _, out, _ = run(tmp_path)  # resumed: part of the work has no recorded time
     assert out["seconds"] is None and Stage("fit", tmp_path, 7).record()["seconds"] is None
+
+
+def test_a_checkpoint_made_from_other_values_is_refused_not_resumed_or_read_back(tmp_path):
+    with pytest.raises(Boom):
+        run(tmp_path / "part", fail_at=3, made_from={"pretrain_iterations": 4})
+    with pytest.raises(ValueError, match=r"made from \{'pretrain_iterations': 4\}.*rm -f"):
+        run(tmp_path / "part", made_from={"pretrain_iterations": 8})  # would resume a mix
+    _, out, calls = run(tmp_path / "part", made_from={"pretrain_iterations": 4})
+    assert calls == [2, 3, 4, 5, 6] and out["iteration"] == 7
+    assert Stage("fit", tmp_path / "part", 7).record()["made_from"] == {"pretrain_iterations": 4}
+    with pytest.raises(ValueError, match="made from"):  # finished: would be read back
+        run(tmp_path / "part", made_from={"pretrain_iterations": 8})
+    assert run(tmp_path / "part")[2] == []  # a caller that states nothing is not checked
+    run(tmp_path / "old")  # a checkpoint that records nothing (as before the record kept it)
+    _, out, calls = run(tmp_path / "old", iterations=9, made_from={"pretrain_iterations": 8})
+    assert calls == [7, 8] and Stage("fit", tmp_path / "old", 9).record()["made_from"] == {"pretrain_iterations": 8}

@@ -39,10 +39,11 @@ def set_normalization(dataset: ExpertDataset, *modules: torch.nn.Module, stats: 
 def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.nn.Module],
                 dataset: ExpertDataset, cfg: PipelineConfig, iterations: int, directory: str | Path,
                 seed: int = 0, logger=None, progress: bool = True, tasks: list | None = None,
-                demos_from: str = "demos") -> dict:
+                demos_from: str = "demos", made_from: dict | None = None) -> dict:
     """Trains the parameters of ``trained`` modules (everything else in ``actor`` stays frozen) on
     windows of ``tasks`` (default: the dataset's training tasks), each paired with a demonstration
-    drawn as ``demos_from`` says (:class:`~torchrl_hdt.data.MultiTaskSampler`).
+    drawn as ``demos_from`` says (:class:`~torchrl_hdt.data.MultiTaskSampler`); ``made_from`` as
+    in :class:`~torchrl_hdt.train.stage.Stage` (what the frozen part was trained with).
 
     Returns the stage's result (see :meth:`Stage.run`).
     """
@@ -68,7 +69,7 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     torch.manual_seed(seed)
     main = rank == 0  # writes the checkpoints and logs; every rank reads them on resume
     stage = Stage(name, directory, iterations, cfg.checkpoint_interval, logger if main else None,
-                  progress and main, writer=main)
+                  progress and main, writer=main, made_from=made_from)
     result = stage.run(state, step)
     barrier()  # the final checkpoint is written before any rank goes on
     return result
@@ -94,8 +95,11 @@ def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: Expert
     """Algorithm 1, hypernetwork training with the pre-trained DT frozen: only the hypernetwork
     learns, every window's adapters generated from a demonstration of its task (without actions),
     per sample, drawn from ``cfg.offline.hypernet_demos``. The DT's weights get no gradient and stay
-    bit-identical. Resumable: the stage's checkpoint is ``<directory>/hypernet.pt``.
+    bit-identical. Resumable: the stage's checkpoint is ``<directory>/hypernet.pt``; it records the
+    DT's pre-training iterations (``cfg.offline.pretrain_iterations``, which the directory's key
+    leaves out), so a DT pre-trained further never reads back a hypernetwork fit to the shorter one.
     """
     actor = make_hdt_actor(backbone, hypernet)
     return fit_offline("hypernet", actor, [hypernet], dataset, cfg, cfg.offline.hypernet_iterations,
-                       directory, seed, logger, progress, tasks, demos_from=cfg.offline.hypernet_demos)
+                       directory, seed, logger, progress, tasks, demos_from=cfg.offline.hypernet_demos,
+                       made_from={"pretrain_iterations": cfg.offline.pretrain_iterations})

@@ -22,6 +22,11 @@ function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed numbe
 * the record keeps ``seconds``, the wall time its iterations took, summed over every resume (what
   a stage cost, even when it is read back from its checkpoint; ``None`` for checkpoints written
   before it was kept);
+* the record keeps ``made_from``, what the stage's state was computed from that its directory's
+  name does not say (e.g. how many iterations the model it trains against had: iteration counts
+  are left out of checkpoint keys so that asking for more extends a stage): a checkpoint made
+  from other values is refused, never resumed or read back (``None``, and checkpoints written
+  before it was kept, are not checked);
 * a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``;
 * Ctrl-C raises a ``KeyboardInterrupt`` whose message says which stage stopped where;
 * ``writer=False`` (data-parallel ranks other than 0) reads rank 0's checkpoints and writes none.
@@ -53,16 +58,18 @@ class _Record:
     """The stage's own bookkeeping as a checkpoint component."""
 
     def __init__(self, iteration: int = 0, done: bool = False, history: list | None = None,
-                 seconds: float | None = 0.0):
+                 seconds: float | None = 0.0, made_from: dict | None = None):
         self.iteration, self.done, self.history = iteration, done, list(history or [])
-        self.seconds = seconds
+        self.seconds, self.made_from = seconds, made_from
 
     def state_dict(self) -> dict:
-        return {"iteration": self.iteration, "done": self.done, "history": self.history, "seconds": self.seconds}
+        return {"iteration": self.iteration, "done": self.done, "history": self.history, "seconds": self.seconds,
+                "made_from": self.made_from}
 
     def load_state_dict(self, state: dict) -> None:
         self.iteration, self.done, self.history = int(state["iteration"]), bool(state["done"]), list(state["history"])
         self.seconds = state.get("seconds")  # None: written before the record kept it
+        self.made_from = state.get("made_from")  # likewise
 
 
 class GeneratorState:
@@ -90,6 +97,9 @@ class Stage:
         progress: show a tqdm progress bar.
         writer: write checkpoints (``False`` on the data-parallel ranks other than 0, which
             read rank 0's).
+        made_from: what the state is computed from beyond the directory's key, JSON-like (e.g.
+            ``{"pretrain_iterations": 400}`` for a stage training against a pre-trained DT); a
+            checkpoint recording other values raises instead of being resumed.
 
     Examples:
         >>> import tempfile, torch
@@ -108,11 +118,12 @@ class Stage:
     """
 
     def __init__(self, name: str, directory: str | Path, iterations: int, interval: int = 10,
-                 logger=None, progress: bool = True, writer: bool = True):
+                 logger=None, progress: bool = True, writer: bool = True, made_from: dict | None = None):
         if iterations < 0 or interval < 1:
             raise ValueError("iterations must be >= 0 and interval >= 1")
         self.name, self.directory = name, Path(directory)
         self.iterations, self.interval = iterations, interval
+        self.made_from = None if made_from is None else dict(made_from)
         self.logger, self.progress, self.writer = logger, progress, writer
         self.path = self.directory / f"{name}.pt"
         self.previous = self.directory / f"{name}.prev.pt"
@@ -124,8 +135,8 @@ class Stage:
         return record is not None and record["done"]
 
     def record(self) -> dict | None:
-        """``{"iteration", "done", "history", "seconds"}`` of the newest readable checkpoint, ``None`` if
-        there is none (the state is not loaded)."""
+        """``{"iteration", "done", "history", "seconds", "made_from"}`` of the newest readable
+        checkpoint, ``None`` if there is none (the state is not loaded)."""
         record = self._read(None)
         return None if record is None else record.state_dict()
 
@@ -146,7 +157,7 @@ class Stage:
     def _save(self, state: Mapping[str, Any], iteration: int, history: list, seconds: float | None) -> None:
         if not self.writer:
             return
-        record = _Record(iteration, iteration >= self.iterations, history, seconds)
+        record = _Record(iteration, iteration >= self.iterations, history, seconds, self.made_from)
         with atomic_path(self.path, previous=self.previous) as tmp:
             self._checkpoint(record, state).save(tmp)
 
@@ -205,6 +216,11 @@ class Stage:
         record = self._read(state)
         if record is not None:
             start, history, spent = record.iteration, record.history, record.seconds
+            if None not in (record.made_from, self.made_from) and record.made_from != self.made_from:
+                raise ValueError(f"{self.path} was made from {record.made_from}, this run's {self.name} from "
+                                 f"{self.made_from}: it would be read back against what it was not trained on; "
+                                 f"delete it to redo this stage (rm -f {self.path} {self.previous}) or use another "
+                                 "directory")
             if start > self.iterations:  # resuming would silently hand back a longer-trained state
                 raise ValueError(f"{self.path} holds {start} iterations of {self.name}, more than the "
                                  f"{self.iterations} asked for; use another directory or delete it")
