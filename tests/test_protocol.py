@@ -87,7 +87,8 @@ def test_a_longer_pre_training_never_reads_back_the_hypernetwork_of_the_shorter_
     common = dict(workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
     run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
     longer = cfg.replace(offline=dict(pretrain_iterations=cfg.offline.pretrain_iterations + 1))
-    with pytest.raises(ValueError, match=rf"hypernet\.pt was made from \{{'pretrain_iterations': {cfg.offline.pretrain_iterations}\}}"):
+    made = rf"hypernet\.pt was made from \{{'pretrain_iterations': {cfg.offline.pretrain_iterations}\}}"
+    with pytest.raises(ValueError, match=made):
         run_offline("pointmaze", longer, tmp_path, tmp_path / "data", **common)
     for stale in (tmp_path / "checkpoints").glob("hypernet-*/hypernet*.pt"):  # what the message says to do
         stale.unlink()

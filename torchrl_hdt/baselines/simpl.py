@@ -5,7 +5,8 @@ the training tasks' expert data.
    updates): the skill VAE and skill prior (:class:`~torchrl_hdt.baselines.simpl_networks.SkillModel`)
    on windows of ``H`` steps drawn uniformly from every expert episode of the training tasks.
 2. **Meta-training** (``cfg.offline.hypernet_iterations`` iterations, HDT's second offline stage's
-   count; its checkpoint records the skills' iterations and refuses skills trained further): every expert episode becomes high-level transitions ``(s_t, z_t, R_t, s_{t+H})``
+   count; its checkpoint records the skills' iterations and refuses skills trained further):
+   every expert episode becomes high-level transitions ``(s_t, z_t, R_t, s_{t+H})``
    (``z_t`` the skill posterior's mean of ``a_{t:t+H}``, ``R_t`` the sum of the ``H`` rewards),
    one per step ``t``. Each update draws, per training task, a context of ``spec.context_size``
    transitions that the task encoder turns into ``e`` (a sample of its posterior, KL to
