@@ -242,6 +242,8 @@ def test_a_checkpoint_made_from_other_values_is_refused_not_resumed_or_read_back
     with pytest.raises(ValueError, match="made from"):  # finished: would be read back
         run(tmp_path / "part", made_from={"pretrain_iterations": 8})
     assert run(tmp_path / "part")[2] == []  # a caller that states nothing is not checked
+    _, out, calls = run(tmp_path / "part", iterations=9)  # ... and extending, keeps the record
+    assert calls == [7, 8] and Stage("fit", tmp_path / "part", 9).record()["made_from"] == {"pretrain_iterations": 4}
     run(tmp_path / "old")  # a checkpoint that records nothing (as before the record kept it)
     _, out, calls = run(tmp_path / "old", iterations=9, made_from={"pretrain_iterations": 8})
     assert calls == [7, 8] and Stage("fit", tmp_path / "old", 9).record()["made_from"] == {"pretrain_iterations": 8}

@@ -26,7 +26,7 @@ function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed numbe
   name does not say (e.g. how many iterations the model it trains against had: iteration counts
   are left out of checkpoint keys so that asking for more extends a stage): a checkpoint made
   from other values is refused, never resumed or read back (``None``, and checkpoints written
-  before it was kept, are not checked);
+  before it was kept, are not checked; a resume stating nothing keeps the record's);
 * a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``;
 * Ctrl-C raises a ``KeyboardInterrupt`` whose message says which stage stopped where;
 * ``writer=False`` (data-parallel ranks other than 0) reads rank 0's checkpoints and writes none.
@@ -221,6 +221,8 @@ class Stage:
                                  f"{self.made_from}: it would be read back against what it was not trained on; "
                                  f"delete it to redo this stage (rm -f {self.path} {self.previous}) or use another "
                                  "directory")
+            if self.made_from is None:  # a caller stating nothing keeps what the checkpoint records
+                self.made_from = record.made_from
             if start > self.iterations:  # resuming would silently hand back a longer-trained state
                 raise ValueError(f"{self.path} holds {start} iterations of {self.name}, more than the "
                                  f"{self.iterations} asked for; use another directory or delete it")
