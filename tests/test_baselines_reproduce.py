@@ -7,7 +7,8 @@ import pytest
 from conftest import run_reproduce
 
 ARGS = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--tasks", "s3_2-g1_1", "--seeds", "0",
-        "--train-tasks", "1", "--methods", "bc", "cql", "iql", "simpl", "offline.pretrain_iterations=1",
+        "--train-tasks", "1", "--methods", "bc", "cql", "iql", "simpl", "--rules", "reward", "paper",
+        "offline.pretrain_iterations=1",
         "offline.hypernet_iterations=1", "--quiet"]
 
 
@@ -22,11 +23,11 @@ def test_a_row_per_baseline(run):
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json").read_text())
     rows = {r["method"]: r for r in result["rows"]}
-    assert set(rows) == {"BC", "CQL", "IQL", "SiMPL"}
+    assert [r["method"] for r in result["rows"]] == ["BC", "CQL", "IQL", "SiMPL"]  # one row each, whatever --rules
     assert rows["BC"]["meta_lfo"] is None and rows["BC"]["rule"] is None  # offline only, as the appendix
     assert rows["SiMPL"]["meta_il"] is None  # meta-LfO only, as the paper
     for r in rows["CQL"], rows["IQL"], rows["SiMPL"]:
-        assert 0 <= r["meta_lfo"] <= 1 and r["rule"] == "reward"
+        assert 0 <= r["meta_lfo"] <= 1 and r["rule"] == "online RL"  # they select no episodes
     for r in rows.values():
         assert 0 <= r["train"] <= 1 and 0 <= r["no_ft"] <= 1
     for r in rows["BC"], rows["CQL"], rows["IQL"]:
@@ -34,7 +35,7 @@ def test_a_row_per_baseline(run):
     assert rows["BC"]["finetuned"] < rows["IQL"]["finetuned"]  # BC has no critics
     assert 0 < rows["SiMPL"]["finetuned_percent"] < 100  # the skills and task encoder stay
     table = (run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "table.md").read_text()
-    assert "| BC | - |" in table and all(f"| {m} | reward |" in table for m in ("CQL", "IQL", "SiMPL"))
+    assert "| BC | - |" in table and all(f"| {m} | online RL |" in table for m in ("CQL", "IQL", "SiMPL"))
 
 
 def test_rerun_trains_nothing(run):

@@ -10,7 +10,9 @@ once (shared where they agree: see :mod:`torchrl_hdt.train.methods`), evaluates 
 model on training tasks (the paper's "Train" column), then adapts it to every task of the reported
 split in meta-IL and meta-LfO (``--settings``), the latter under each named rule (``--rules``:
 ``reward`` reads rewards only, the default; ``success`` reads the success criterion; ``paper`` is
-Algorithm 2 as written; see :data:`~torchrl_hdt.train.selection.LFO_RULES`).
+Algorithm 2 as written; see :data:`~torchrl_hdt.train.selection.LFO_RULES`). The baselines'
+meta-LfO is online RL on every transition it collects: they run once, under the first rule's
+greedy episodes, and their rows' rule reads ``online RL``.
 
 The protocol (:mod:`torchrl_hdt.train.protocol`): the validation split is carved from the training
 tasks and held out of both offline stages; tune adaptation settings with ``--split validation``
@@ -58,7 +60,7 @@ from torchrl_hdt.train.compose import compose_pipeline
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.figures import generated_adapters, plot_tsne
-from torchrl_hdt.train.methods import ABLATIONS, BASELINES, METHODS, SCALES, get_method
+from torchrl_hdt.train.methods import ABLATIONS, BASELINES, METHODS, ONLINE_RL_RULE, SCALES, get_method
 from torchrl_hdt.train.pipeline import run_main, run_offline
 from torchrl_hdt.train.probe import goal_probe
 from torchrl_hdt.train.protocol import SPLITS, evenly_spaced, task_splits
@@ -222,12 +224,15 @@ def _compare(args, p: Plan) -> dict:
         labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
                       split=args.split, finetuned=finetuned, finetuned_percent=round(percent, 3))
         rules = args.rules if "meta-lfo" in args.settings and "meta-lfo" in method.adapts else [None]
+        if not method.selects_episodes:  # its online RL reads no rule but the first one's greedy episodes
+            rules = rules[:1]
         for rule in rules:
             results = dict(shared)
             if rule is not None:
                 results["meta-lfo"] = run("meta-lfo", tasks, args.seeds, c=cfg.replace(lfo=rule_settings(rule, cfg.lfo.episodes_per_iteration)))
             label = method.label + (f" [{rule}]" if rule and len(rules) > 1 else "")
-            rows.append({**summarize_row(results, rule=rule, **labels), "label": label})
+            shown = rule if rule is None or method.selects_episodes else ONLINE_RL_RULE
+            rows.append({**summarize_row(results, rule=shown, **labels), "label": label})
             raw[label] = {k: [r.to_dict() for r in v] for k, v in results.items()}
         if tsne is None and method.name == "hdt" and off.hypernet is not None and method.init == "hypernet" \
                 and is_main():

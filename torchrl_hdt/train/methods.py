@@ -20,6 +20,8 @@ Examples:
     (('meta-il',), ('meta-lfo',))
     >>> get_method("pdt").model("paper")
     'pdt'
+    >>> get_method("hdt").selects_episodes, get_method("iql").selects_episodes
+    (True, False)
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from dataclasses import dataclass, field
 
 from torchrl_hdt.baselines.specs import ALGORITHMS
 
-__all__ = ["Method", "METHODS", "ABLATIONS", "BASELINES", "KINDS", "SCALES", "get_method"]
+__all__ = ["Method", "METHODS", "ONLINE_RL_RULE", "ABLATIONS", "BASELINES", "KINDS", "SCALES", "get_method"]
 
 #: reproduction scales: the training preset of the same name, and the model size column below
 SCALES = ("tiny", "small", "ml45-cpu", "paper")
@@ -36,6 +38,8 @@ SCALES = ("tiny", "small", "ml45-cpu", "paper")
 #: (SiMPL: torchrl_hdt.baselines.simpl)
 KINDS = ("dt", "baseline", "simpl")
 ADAPTATIONS = ("meta-il", "meta-lfo")
+#: the "meta-LfO rule" of the rows of methods that select no episodes (:attr:`Method.selects_episodes`)
+ONLINE_RL_RULE = "online RL"
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,13 @@ class Method:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
         if not self.adapts or not set(self.adapts) <= set(ADAPTATIONS):
             raise ValueError(f"adapts must be some of {ADAPTATIONS}, got {self.adapts!r}")
+
+    @property
+    def selects_episodes(self) -> bool:
+        """Whether its meta-LfO learns from the episodes a named rule selects (the DT-based methods,
+        :data:`~torchrl_hdt.train.selection.LFO_RULES`); the baselines' online RL updates on every
+        transition it collected (a rule sets only how many of their episodes run greedily)."""
+        return self.kind == "dt"
 
     def model(self, scale: str) -> str:
         if scale not in SCALES:
