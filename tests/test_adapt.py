@@ -256,3 +256,42 @@ def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_p
     for bad in (dict(greedy_episodes=0), dict(greedy_episodes=3)):
         with pytest.raises(ValueError, match="lfo.greedy_episodes"):
             cfg.replace(lfo=bad)
+
+
+def test_meta_lfo_gaussian_exploration_trains_on_the_collected_returns_to_go(setup, tmp_path, monkeypatch):
+    """``lfo.exploration="gaussian"`` perturbs every step of the exploring envs (all flagged), and
+    ``lfo.returns_to_go="collected"`` trains on the conditioning the rollouts saw (TorchRL's
+    ``TargetReturn``: the demo's return less the rewards so far), not the relabeled returns."""
+    from torchrl_hdt.collectors.online import OnlineEpisodeBuffer
+
+    suite, dataset, spec, backbone, hypernet = setup
+    demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
+    collected, stored = [], []
+    extend, sample = OnlineEpisodeBuffer.extend, OnlineEpisodeBuffer.sample_windows
+
+    def rewarded_extend(self, episodes):  # rewards on every step (the short episodes reach no goal)
+        reward = torch.rand_like(episodes["next", "reward"])
+        episodes.set(("next", "reward"), reward)
+        episodes.set(("next", "episode_reward"), reward.cumsum(-2))  # as the env's RewardSum sums them
+        collected.append(episodes["return_to_go"].clone())
+        extend(self, episodes)
+
+    monkeypatch.setattr(OnlineEpisodeBuffer, "extend", rewarded_extend)
+    monkeypatch.setattr(OnlineEpisodeBuffer, "sample_windows",
+                        lambda self, *a: (stored.append(self.episodes.clone()), sample(self, *a))[1])
+    cfg = CFG.replace(lfo=dict(exploration="gaussian", noise_std=0.3, returns_to_go="collected", train_on="top",
+                               imitate_exploration="selected", episodes_per_iteration=3, greedy_episodes=1))
+    out = meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo, cfg, tmp_path,
+                   progress=False)
+    assert sum(h["updates"] for h in out["history"]) > 0
+    episodes = stored[-1]
+    explored = episodes["explored"].squeeze(-1)
+    assert not explored[0::3].any() and explored[1::3].all() and explored[2::3].all()
+    rtg = episodes["return_to_go"]
+    assert torch.equal(rtg, torch.cat(collected)) and (rtg[:, 0, 0] == float(demo["return_to_go"][0])).all()
+    reward = episodes["next", "reward"]
+    assert not torch.allclose(rtg, reward.flip(1).cumsum(1).flip(1))  # what relabeling would have written
+    with pytest.raises(ValueError, match="lfo.exploration"):
+        CFG.replace(lfo=dict(exploration="ou"))
+    with pytest.raises(ValueError, match="lfo.noise_std"):
+        CFG.replace(lfo=dict(noise_std=-1.0))

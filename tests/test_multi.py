@@ -3,7 +3,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_hdt.collectors import EnvSlice, EpsilonGreedy, ExplorationSlice, make_multi_collector, split_batch
+from torchrl_hdt.collectors import EnvSlice, EpsilonGreedy, ExplorationSlice, GaussianNoise, make_multi_collector, split_batch
 
 
 def test_split_batch_covers_the_batch_in_order():
@@ -16,10 +16,11 @@ def test_split_batch_covers_the_batch_in_order():
         split_batch(3, 0)
 
 
-def test_exploration_slices_make_the_whole_batch_draws():
+@pytest.mark.parametrize("kind", [EpsilonGreedy, GaussianNoise])
+def test_exploration_slices_make_the_whole_batch_draws(kind):
     rates = [0.0, 0.5, 0.5, 1.0, 0.5]
-    whole = EpsilonGreedy(rates, seed=3)
-    slices = [ExplorationSlice(EpsilonGreedy(rates, seed=3), total=5) for _ in range(2)]
+    whole = kind(rates, seed=3)
+    slices = [ExplorationSlice(kind(rates, seed=3), total=5) for _ in range(2)]
     for _ in range(4):
         action = torch.rand(5, 2) * 0.1
         expected = whole(TensorDict(action=action.clone(), batch_size=[5]))

@@ -53,6 +53,11 @@ def test_relabeled_returns_are_reversed_cumsums():
     expected = r.flip(1).cumsum(1).flip(1)
     torch.testing.assert_close(buffer.episodes["return_to_go"], expected)
     assert "junk" not in buffer.episodes.keys()
+    kept = OnlineEpisodeBuffer(capacity=10, episode_length=6, relabel=False)  # lfo.returns_to_go="collected"
+    kept.extend(eps)
+    assert torch.equal(kept.episodes["return_to_go"], eps["return_to_go"])
+    w = kept.sample_windows(8, 3)
+    assert (w["return_to_go"][w["mask"]] == 123.0).all() and w["mask"].any()  # the windows condition on them too
 
 
 def test_buffer_windows_and_capacity():

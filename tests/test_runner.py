@@ -1,4 +1,5 @@
 """run_adaptation: every setting end to end (tiny), resume, distinct seeds, the reward-only rule."""
+import dataclasses
 import json
 import sys
 
@@ -78,6 +79,21 @@ def test_bad_arguments_fail_before_any_work(offline, tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+def test_settings_added_later_are_left_out_of_the_keys_at_the_value_earlier_results_ran(offline, tmp_path,
+                                                                                        monkeypatch):
+    import torchrl_hdt.train.runner as runner
+    from torchrl_hdt.train.protocol import settings_key
+
+    hashed = []
+    monkeypatch.setattr(runner, "settings_key", lambda *parts: (hashed.append(parts[1]), settings_key(*parts))[1])
+    adaptation_dir(tmp_path, offline, CFG, "meta-lfo")
+    adaptation_dir(tmp_path, offline, CFG.replace(lfo=dict(returns_to_go="collected")), "meta-lfo")
+    assert not set(runner.LFO_ADDED) & set(hashed[0]["lfo"])
+    assert hashed[1]["lfo"]["returns_to_go"] == "collected" and "exploration" not in hashed[1]["lfo"]
+    assert set(runner.LFO_ADDED) <= {f.name for f in dataclasses.fields(CFG.lfo)}
+    assert all(getattr(CFG.lfo, k) == v for k, v in runner.LFO_ADDED.items())  # the defaults
+
+
 def test_adaptation_dir_names_the_settings(offline, tmp_path):
     a = adaptation_dir(tmp_path, offline, CFG, "meta-lfo")
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(), "meta-lfo")
@@ -88,6 +104,9 @@ def test_adaptation_dir_names_the_settings(offline, tmp_path):
     # the hypernetwork's demonstrations are in the offline key (test_methods), not named twice
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(hypernet_demos="demos+episodes")), "meta-lfo")
     assert a != adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(batch_per_task=3)), "meta-lfo")
+    # settings added later leave the keys of the results made before them (at their defaults)
+    for changed in (dict(exploration="gaussian"), dict(noise_std=0.5), dict(returns_to_go="collected")):
+        assert a != adaptation_dir(tmp_path, offline, CFG.replace(lfo=changed), "meta-lfo"), changed
     # a setting's key leaves out the other setting's group: sweeps reuse what they do not change
     il = CFG.replace(il=dict(iterations=7))
     assert a == adaptation_dir(tmp_path, offline, il, "meta-lfo")

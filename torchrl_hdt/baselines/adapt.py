@@ -33,9 +33,9 @@ from torchrl.data import TensorDictReplayBuffer
 
 from torchrl_hdt.baselines.agent import Agent
 from torchrl_hdt.baselines.transitions import episode_transitions, transition_buffer
-from torchrl_hdt.collectors.online import EpsilonGreedy, make_collector
+from torchrl_hdt.collectors.online import make_collector
 from torchrl_hdt.envs.suite import Suite, seed_episodes
-from torchrl_hdt.train.adapt import episode_success
+from torchrl_hdt.train.adapt import episode_success, make_exploration
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.evaluate import greedy_episodes
 from torchrl_hdt.train.protocol import episode_seeds
@@ -123,11 +123,11 @@ class BaselineAdaptation:
         per-episode ``success`` flags, as HDT's meta-LfO."""
         if not self.agent.spec.online:
             raise ValueError(f"{self.agent.spec.algorithm} has no meta-LfO: the paper's appendix runs it offline only")
-        n_envs, horizon, n_greedy = cfg.lfo.episodes_per_iteration, suite.max_episode_steps, cfg.lfo.greedy_episodes
+        n_envs, horizon = cfg.lfo.episodes_per_iteration, suite.max_episode_steps
         if env is None or env.batch_size.numel() != n_envs:
             raise ValueError(f"meta-LfO needs a batch of {n_envs} envs of the task (make_rollout_env)")
         task = suite.task(task)
-        explore = EpsilonGreedy([0.0] * n_greedy + [cfg.lfo.eps] * (n_envs - n_greedy))
+        explore = make_exploration(cfg.lfo)  # as HDT's rollouts: the first greedy, the others exploring
         policy = TensorDictSequential(self.agent.policy, explore)
         collector = make_collector(env, policy, horizon)
         buffer = transition_buffer(batch_size=self.agent.spec.batch_size,

@@ -42,6 +42,26 @@ ONLINE_KEYS = (*(k for k in EPISODE_KEYS if k != "timestep"), "explored", ("next
                ("next", "truncated"), ("next", "terminated"))
 
 
+def per_env(values, name: str, upper: float | None) -> torch.Tensor:
+    """An exploration scale (ε, a noise std), one for all envs or a 1-D sequence of one per env,
+    as a float tensor, checked: in ``[0, upper]`` (``upper=None``: ``>= 0``)."""
+    scales = torch.as_tensor(values, dtype=torch.float32)
+    if scales.dim() > 1 or not bool(((scales >= 0) & (scales <= (float("inf") if upper is None else upper))).all()):
+        bound = "[0, inf)" if upper is None else f"[0, {upper:g}]"
+        raise ValueError(f"{name} must be in {bound} or a 1-D sequence of such values, got {values}")
+    return scales
+
+
+def bounded_spec(low, high, spec: Bounded | None) -> Bounded:
+    """``spec`` checked to be bounded, or a ``Bounded`` spec from ``low`` / ``high``."""
+    if spec is None:
+        low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+        return Bounded(low, high, shape=torch.broadcast_shapes(low.shape, high.shape))
+    if not hasattr(spec, "space") or not hasattr(spec.space, "low"):
+        raise ValueError(f"spec must be a bounded (Bounded) action spec, got {type(spec).__name__}")
+    return spec
+
+
 class EpsilonGreedy(EGreedyModule):
     """TorchRL's ``EGreedyModule`` on a bounded continuous action, with a rate per env of the batch
     and the ``"explored"`` flags (bool ``[..., 1]``) that training needs to leave random actions
@@ -82,14 +102,8 @@ class EpsilonGreedy(EGreedyModule):
 
     def __init__(self, eps, low=-1.0, high=1.0, *, spec: Bounded | None = None, action_key: NestedKey = "action",
                  explored_key: NestedKey = "explored", seed: int = 0):
-        rates = torch.as_tensor(eps, dtype=torch.float32)
-        if rates.dim() > 1 or not bool(((rates >= 0) & (rates <= 1)).all()):
-            raise ValueError(f"eps must be a rate in [0, 1] or a 1-D sequence of them, got {eps}")
-        if spec is None:
-            low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
-            spec = Bounded(low, high, shape=torch.broadcast_shapes(low.shape, high.shape))
-        elif not hasattr(spec, "space") or not hasattr(spec.space, "low"):
-            raise ValueError(f"spec must be a bounded (Bounded) action spec, got {type(spec).__name__}")
+        rates = per_env(eps, "eps", upper=1.0)
+        spec = bounded_spec(low, high, spec)
         super().__init__(spec, eps_init=1.0, eps_end=1.0, action_key=action_key)
         self.eps_init, self.eps_end, self.eps = rates, rates.clone(), rates.clone()  # the buffers, per env
         self.register_buffer("low", spec.space.low.detach().float().clone())
@@ -176,6 +190,8 @@ class OnlineEpisodeBuffer:
     Args:
         capacity: most episodes kept (oldest dropped first).
         episode_length: T.
+        relabel: ``False`` keeps the ``return_to_go`` the episodes were rolled out with (meta-LfO's
+            ``lfo.returns_to_go="collected"``).
 
     Examples:
         >>> import torch
@@ -193,18 +209,17 @@ class OnlineEpisodeBuffer:
         torch.Size([5, 2, 4])
     """
 
-    def __init__(self, capacity: int, episode_length: int):
+    def __init__(self, capacity: int, episode_length: int, relabel: bool = True):
         self.episode_length = episode_length
-        self.buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(capacity),
-            transform=Reward2GoTransform(gamma=1.0, in_keys=[("next", "reward")],
-                                         out_keys=["return_to_go"], done_key="done"))
+        relabeling = Reward2GoTransform(gamma=1.0, in_keys=[("next", "reward")], out_keys=["return_to_go"],
+                                        done_key="done") if relabel else None
+        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), transform=relabeling)
 
     def __len__(self) -> int:
         return len(self.buffer)
 
     def extend(self, episodes: TensorDictBase) -> None:
-        """Stores whole episodes ``[E, T]`` (relabeling their ``return_to_go``)."""
+        """Stores whole episodes ``[E, T]`` (relabeling their ``return_to_go`` unless ``relabel=False``)."""
         if episodes.batch_dims != 2 or episodes.shape[1] != self.episode_length:
             raise ValueError(f"expected whole episodes [E, {self.episode_length}], got {tuple(episodes.shape)}")
         keep = [k for k in ONLINE_KEYS if k in episodes.keys(include_nested=True)]

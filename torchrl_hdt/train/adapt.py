@@ -25,6 +25,7 @@ from torch import nn
 
 from torchrl_hdt.collectors.multi import (ExplorationSlice, make_multi_collector, rollout_env_slice,
                                           split_batch)
+from torchrl_hdt.collectors.noise import GaussianNoise
 from torchrl_hdt.collectors.online import (EpsilonGreedy, OnlineEpisodeBuffer, episode_returns, make_collector,
                                            make_rollout_env)
 from torchrl_hdt.data.sampler import demo_batch
@@ -34,13 +35,13 @@ from torchrl_hdt.modules import (PromptTuner, RolloutContext, freeze_all_but_ada
                                  inject_adapters, make_dt_actor, make_pdt_actor)
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.objectives import make_dt_loss
-from torchrl_hdt.train.config import PipelineConfig
+from torchrl_hdt.train.config import LfOConfig, PipelineConfig
 from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.protocol import episode_seeds
 from torchrl_hdt.train.selection import PRIVILEGED_RULES, imitation_mask, select_episodes
 from torchrl_hdt.train.stage import GeneratorState, Stage
 
-__all__ = ["Adaptation", "prepare_adaptation", "demo_without_actions", "meta_il", "meta_lfo",
+__all__ = ["Adaptation", "prepare_adaptation", "demo_without_actions", "meta_il", "meta_lfo", "make_exploration",
            "make_lfo_policy", "episode_success"]
 
 DEMO_OBSERVATION_KEYS = ("observation", "return_to_go", "timestep")
@@ -141,11 +142,24 @@ def make_lfo_policy(adaptation: Adaptation, suite: Suite, cfg: PipelineConfig, e
     """The rollout policy of meta-LfO: the adapted DT on the last K steps, then ε-greedy with the
     first ``lfo.greedy_episodes`` envs of the batch greedy (``policy.exploration``); ``env`` gives
     the action spec, ``cfg.lfo.episodes_per_iteration`` the batch size."""
-    n_envs, n_greedy = cfg.lfo.episodes_per_iteration, cfg.lfo.greedy_episodes
-    rates = [0.0] * n_greedy + [cfg.lfo.eps] * (n_envs - n_greedy)
-    explore = EpsilonGreedy(rates, spec=env.action_spec)
     return RolloutContext(adaptation.actor, cfg.context, suite.obs_dim, suite.act_dim,
-                          exploration=explore, autocast=cfg.autocast)
+                          exploration=make_exploration(cfg.lfo, env.action_spec), autocast=cfg.autocast)
+
+
+def make_exploration(lfo: LfOConfig, spec=None) -> EpsilonGreedy | GaussianNoise:
+    """The exploration of a batch of ``lfo.episodes_per_iteration`` envs, the first
+    ``lfo.greedy_episodes`` greedy: ε-greedy at ``lfo.eps`` (``lfo.exploration="uniform"``) or
+    Gaussian noise of ``lfo.noise_std`` (``"gaussian"``), within ``spec``'s bounds (default ``[-1, 1]``).
+
+    Examples:
+        >>> from torchrl_hdt.train.config import LfOConfig
+        >>> explore = make_exploration(LfOConfig(episodes_per_iteration=3, greedy_episodes=1, exploration="gaussian"))
+        >>> type(explore).__name__, explore.sigma.tolist()
+        ('GaussianNoise', [0.0, 0.20000000298023224, 0.20000000298023224])
+    """
+    n_envs, n_greedy = lfo.episodes_per_iteration, lfo.greedy_episodes
+    kind, scale = (EpsilonGreedy, lfo.eps) if lfo.exploration == "uniform" else (GaussianNoise, lfo.noise_std)
+    return kind([0.0] * n_greedy + [scale] * (n_envs - n_greedy), spec=spec)
 
 
 def episode_success(suite: Suite, episodes: TensorDictBase) -> torch.Tensor | None:
@@ -216,7 +230,7 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     else:  # the workers' envs count their iterations from the first one run (a resumed stage's)
         env.close()
         collector, batches = None, None
-    buffer = OnlineEpisodeBuffer(cfg.lfo.iterations * n_envs, horizon)
+    buffer = OnlineEpisodeBuffer(cfg.lfo.iterations * n_envs, horizon, relabel=cfg.lfo.returns_to_go == "relabeled")
     loss = make_dt_loss(adaptation.actor, mask="target_mask")  # which executed actions are targets: imitation_mask
     learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo.lr, weight_decay=cfg.weight_decay,
                       grad_clip=cfg.grad_clip, autocast=cfg.autocast)

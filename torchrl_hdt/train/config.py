@@ -38,6 +38,10 @@ from torchrl_hdt.data.sampler import DEMO_SOURCES
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.train.selection import IMITATE, TRAIN_ON
 
+#: the meta-LfO exploration kinds (``lfo.exploration``) and returns-to-go (``lfo.returns_to_go``)
+EXPLORATION = ("uniform", "gaussian")
+RETURNS_TO_GO = ("relabeled", "collected")
+
 __all__ = ["PipelineConfig", "DataConfig", "OfflineConfig", "ILConfig", "LfOConfig", "EvalConfig", "LogConfig",
            "TRAINING_PRESETS", "get_training_preset", "LOGGERS"]
 
@@ -170,7 +174,17 @@ class LfOConfig(_Group):
     updates_per_iteration: int = 10
     batch_size: int = 16
     lr: float = 1e-4
+    #: how the exploring envs depart from the policy's action: "uniform" (ε-greedy, the paper's:
+    #: a fraction ``eps`` of the steps take a uniform random action) or "gaussian" (every step adds
+    #: ``N(0, noise_std^2)``, clipped to the bounds: :class:`~torchrl_hdt.collectors.GaussianNoise`)
+    exploration: Literal[EXPLORATION] = "uniform"
     eps: float = 0.2  #: ε-greedy exploration rate
+    noise_std: float = 0.2  #: the Gaussian exploration's std, in action units
+    #: what the stored episodes condition on when they train: "relabeled" (their actual
+    #: returns-to-go, TorchRL's ``Reward2GoTransform``: the paper's, after ODT) or "collected"
+    #: (the returns-to-go they were rolled out with: the demo's return less the rewards so far,
+    #: so the selected episodes are imitated under the conditioning the rollouts see)
+    returns_to_go: Literal[RETURNS_TO_GO] = "relabeled"
     #: regress on the random actions of ε-greedy steps too: True (the paper's literal reading),
     #: False (they stay in the context but are no targets), "selected" (only in the episodes
     #: ``train_on`` selected) or "successful" (only in episodes that succeeded); see
@@ -202,6 +216,8 @@ class LfOConfig(_Group):
             raise ValueError(f"lfo.top_fraction must be in (0, 1], got {self.top_fraction}")
         if not 0 <= self.eps <= 1:
             raise ValueError(f"lfo.eps must be a rate in [0, 1], got {self.eps}")
+        if not self.noise_std >= 0:
+            raise ValueError(f"lfo.noise_std must be >= 0, got {self.noise_std}")
 
 
 @dataclass(frozen=True)

@@ -94,6 +94,11 @@ class TaskResult:
         return asdict(self)
 
 
+#: ``lfo`` settings added after results were stored, with the value those results ran: left out of
+#: the adaptation keys at that value
+LFO_ADDED = {"exploration": "uniform", "noise_std": 0.2, "returns_to_go": "relabeled"}
+
+
 def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, setting: str,
                    init: str = "hypernet") -> Path:
     """``<out_dir>/<setting>-<model>-<init>-<key>``: one directory per setting, method and
@@ -101,8 +106,10 @@ def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, s
     setting's group is left out: a meta-IL sweep reuses the no-FT and meta-LfO results)."""
     unread = {"log", *{"no-ft": ("il", "lfo"), "meta-il": ("lfo",), "meta-lfo": ("il",)}.get(setting, ())}
     adaptation = {k: v for k, v in cfg.to_dict().items() if k not in unread}  # e.g. what is logged changes no result
-    if "lfo" in adaptation:  # nor how many processes step the episodes
-        adaptation["lfo"] = {k: v for k, v in adaptation["lfo"].items() if k != "collector_workers"}
+    if "lfo" in adaptation:  # nor how many processes step the episodes; settings added since, at their
+        # defaults (what every result before them ran), leave the keys as they were
+        adaptation["lfo"] = {k: v for k, v in adaptation["lfo"].items()
+                             if k != "collector_workers" and LFO_ADDED.get(k, object()) != v}
     # in offline.key already (where the paper's value leaves it unchanged), so results keep their directories
     adaptation["offline"] = {k: v for k, v in adaptation["offline"].items() if k != "hypernet_demos"}
     return Path(out_dir) / f"{setting}-{cfg.model_name}-{init}-{settings_key(offline.key, adaptation, setting, init)}"
