@@ -105,11 +105,36 @@ def test_summary_reads_stored_rows(run, tmp_path):
         assert f"## pointmaze, {observation}, small scale, {split} tasks" in text
 
 
+def test_explore_rolls_out_each_exploration_with_the_trained_models(run):
+    run_dir, proc = run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    extra = ["--methods", "hdt", "hdt-rand", "--explore", "greedy", "uniform:0.5", "gaussian:0.3",
+             "--explore-episodes", "3"]
+    out = run_dir / "pointmaze-goal-observable-tiny" / "results-test"
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    first = reproduce(run_dir, *extra)
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert "iterations in" not in first.stderr  # the run's models: nothing trained
+    result = json.loads((out / "exploration.json").read_text())["results"]
+    assert set(result) == {"HDT", "HDT-Rand"}
+    for per_task in result.values():
+        assert list(per_task) == ["s3_2-g1_1"]
+        spread = per_task["s3_2-g1_1"]
+        assert list(spread) == ["greedy", "uniform:0.5", "gaussian:0.3"]
+        assert all(len(r["return"]) == len(r["success"]) == 3 for r in spread.values())
+    text = (out / "exploration.md").read_text()
+    assert text.count("| gaussian:0.3 |") == 2 and "### HDT-Rand" in text
+    again = reproduce(run_dir, *extra)  # read back, the same numbers
+    assert again.returncode == 0 and json.loads((out / "exploration.json").read_text())["results"] == result
+    assert json.loads((out / "results.json").read_text())["rows"] == rows  # the comparison is left alone
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--methods", "hdt", "sac"], "unknown method 'sac'"), (["--rules", "best"], "unknown meta-LfO rule"),
     (["--suite", "nope"], "unknown suite"), (["--tasks", "s3_3-g1_1"], "are not test tasks"),
     (["--seeds", "0", "0"], "repeats"), (["lfo.train_on=best"], "lfo.train_on must be one of"), (["lfo.nope=1"], "lfo.nope"),
-    (["lfo.lr=fast"], "lfo.lr takes a float")])
+    (["lfo.lr=fast"], "lfo.lr takes a float"), (["--explore", "greedy", "uniform:2"], "lfo.eps"),
+    (["--explore", "uniform:0.2"], "list greedy"), (["--explore", "greedy", "--methods", "bc"], "DT-based")])
 def test_bad_options_fail_at_once(tmp_path, extra, message):
     proc = reproduce(tmp_path, *extra)
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]

@@ -13,6 +13,9 @@ split in meta-IL and meta-LfO (``--settings``), the latter under each named rule
 Algorithm 2 as written; see :data:`~torchrl_hdt.train.selection.LFO_RULES`). The baselines'
 meta-LfO is online RL on every transition it collects: they run once, under the first rule's
 greedy episodes, and their rows' rule reads ``online RL``.
+``--explore greedy uniform:0.2 gaussian:0.2`` adapts nothing: it measures how far each
+exploration takes one batch of episodes per task from the greedy policy's
+(:mod:`torchrl_hdt.train.exploration`) and writes ``results-<split>/exploration.{md,json}``.
 
 The protocol (:mod:`torchrl_hdt.train.protocol`): the validation split is carved from the training
 tasks and held out of both offline stages; tune adaptation settings with ``--split validation``
@@ -54,7 +57,8 @@ from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.record.loggers import make_logger
-from torchrl_hdt.train.adapt import demo_without_actions
+from torchrl_hdt.io import read_json, write_json
+from torchrl_hdt.train.adapt import demo_without_actions, prepare_adaptation
 from torchrl_hdt.train.comparison import IDENTITY, update_comparison
 from torchrl_hdt.train.compose import compose_pipeline
 from torchrl_hdt.train.config import PipelineConfig
@@ -63,7 +67,8 @@ from torchrl_hdt.train.figures import generated_adapters, plot_tsne
 from torchrl_hdt.train.methods import ABLATIONS, BASELINES, METHODS, ONLINE_RL_RULE, SCALES, get_method
 from torchrl_hdt.train.pipeline import run_main, run_offline
 from torchrl_hdt.train.probe import goal_probe
-from torchrl_hdt.train.protocol import SPLITS, evenly_spaced, task_splits
+from torchrl_hdt.train.exploration import exploration_spread, parse_exploration, spread_table
+from torchrl_hdt.train.protocol import SPLITS, episode_seeds, evenly_spaced, settings_key, task_splits
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 from torchrl_hdt.train.selection import LFO_RULES, rule_settings
 from torchrl_hdt.train.tables import ROW_KEYS, markdown_table, summarize_row
@@ -98,6 +103,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--tasks", default="", help="comma-separated subset of the split's tasks")
     p.add_argument("--train-tasks", type=int, default=10, help="training tasks evaluated for the Train column")
     p.add_argument("--il-curve", nargs="*", type=int, default=[], help="meta-IL update counts evaluated too")
+    p.add_argument("--explore", nargs="+", default=[], metavar="EXPLORATION",
+                   help="instead of adapting: how far each exploration (greedy, uniform:<eps>, gaussian:<std>) "
+                        "takes one batch of episodes per task from the greedy policy's, before any update "
+                        "(torchrl_hdt.train.exploration; DT-based methods)")
+    p.add_argument("--explore-episodes", type=int, default=20, help="episodes per exploration and task (--explore)")
     p.add_argument("overrides", nargs="*", default=[], metavar="key=value",
                    help="pipeline settings as Hydra overrides, anywhere among the flags, e.g. lfo.lr=1e-4 "
                         "(PipelineConfig groups and fields)")
@@ -144,6 +154,12 @@ def _validate(args) -> None:
         raise ValueError(f"--seeds must be >= 0, got {args.seeds}")
     if args.train_tasks < 0 or args.episode_steps < 0 or args.threads < 1 or args.workers < 1:
         raise ValueError("--train-tasks and --episode-steps must be >= 0, --threads and --workers >= 1")
+    for name in args.explore:
+        parse_exploration(name)
+    if args.explore and ("greedy" not in args.explore or args.explore_episodes < 1):
+        raise ValueError("--explore compares with the greedy policy: list greedy, and --explore-episodes >= 1")
+    if args.explore and any(get_method(m).kind in ("baseline", "simpl") for m in args.methods):
+        raise ValueError("--explore runs the DT-based methods only (the baselines explore their own way)")
 
 
 class Plan(NamedTuple):
@@ -184,11 +200,57 @@ def reproduce(args) -> dict:
     ``results.json`` object."""
     p = plan(args)
     with lock_directory(p.root, "run directory"):
-        return _compare(args, p)
+        return _explore(args, p) if args.explore else _compare(args, p)
+
+
+def _offline(method, args, p: Plan, cfg: PipelineConfig, logger, progress: bool):
+    """A method's offline models (trained, resumed or read back)."""
+    if method.kind in ("baseline", "simpl"):
+        fit = run_baseline_offline if method.kind == "baseline" else run_simpl_offline
+        return fit(args.suite, cfg, p.root, p.root / "data", args.workers, 0, logger, progress=progress,
+                   suite_kwargs=p.suite_kwargs)
+    return run_offline(args.suite, cfg, p.root, p.root / "data", args.workers, 0, logger,
+                       train_hypernet=method.init == "hypernet", progress=progress, suite_kwargs=p.suite_kwargs)
+
+
+def _explore(args, p: Plan) -> dict:
+    """``--explore``: per method and task of the split, one batch of episodes per exploration
+    (:func:`~torchrl_hdt.train.exploration.exploration_spread`, the model before adaptation,
+    seed 0); each task's result is kept under ``<root>/explore/`` and read back by a rerun.
+    Writes ``results-<split>/exploration.{md,json}``."""
+    out, tables, results = p.root / f"results-{args.split}", [], {}
+    for method in map(get_method, args.methods):
+        cfg = p.base.replace(model=method.model(args.scale), **method.settings)
+        off = _offline(method, args, p, cfg, None, not args.quiet)
+        directory = p.root / "explore" / f"{method.name}-{settings_key(off.key, method.init, args.explore, args.explore_episodes, cfg.context)}"
+        per_task = {}
+        for name in p.tasks:
+            path = directory / f"{name}.json"
+            if not path.is_file():
+                task = p.suite.task(name)
+                demo = demo_without_actions(off.dataset.demos(name)[0])
+                torch.manual_seed(episode_seeds(0, task.task_id, "eval-before", 0, 1)[0])  # HDT-Rand's init
+                adaptation = prepare_adaptation(off.spec, off.backbone, off.hypernet, demo, init=method.init)
+                spread = exploration_spread(p.suite, task, adaptation.actor, float(demo["return_to_go"][0]), args.explore,
+                                            episode_seeds(0, task.task_id, "explore", 0, args.explore_episodes),
+                                            cfg.context, cfg.autocast)
+                write_json(path, spread)
+            per_task[name] = read_json(path, f"delete it to redo that task: rm {path}")
+        results[method.label] = per_task
+        tables.append(f"### {method.label}\n\n{spread_table(per_task)}")
+    text = (f"# How far each exploration takes the episodes ({p.root.name}, {args.split} tasks: "
+            f"{len(p.tasks)}; {args.explore_episodes} episodes per exploration and task, the same env seeds for "
+            f"each; the models before adaptation)\n\n" + "\n\n".join(tables) + "\n")
+    write_json(out / "exploration.json", {"meta": {"explorations": args.explore, "episodes": args.explore_episodes,
+                                                   "tasks": p.tasks, "machine": machine_summary(),
+                                                   "overrides": args.overrides}, "results": results})
+    (out / "exploration.md").write_text(text)
+    print(text)
+    return results
 
 
 def _compare(args, p: Plan) -> dict:
-    observation, suite_kwargs, base, suite, splits, tasks, root = p
+    observation, _, base, suite, splits, tasks, root = p
     split_of = {t.name: s for s, ts in splits.items() for t in ts}
     name = root.name
     out = root / f"results-{args.split}"
@@ -200,13 +262,7 @@ def _compare(args, p: Plan) -> dict:
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
         cfg = base.replace(model=method.model(args.scale), **method.settings)
-        if method.kind in ("baseline", "simpl"):
-            fit = run_baseline_offline if method.kind == "baseline" else run_simpl_offline
-            off = fit(args.suite, cfg, root, root / "data", args.workers, 0, logger, progress=progress,
-                      suite_kwargs=suite_kwargs)
-        else:
-            off = run_offline(args.suite, cfg, root, root / "data", args.workers, 0, logger,
-                              train_hypernet=method.init == "hypernet", progress=progress, suite_kwargs=suite_kwargs)
+        off = _offline(method, args, p, cfg, logger, progress)
         # the Train column: greedy success on tasks this method's offline stages trained on
         train_eval = [t.name for t in evenly_spaced(off.splits["train"], args.train_tasks)] if args.train_tasks else []
         adapt_root = root / "adapt"

@@ -26,8 +26,8 @@ from torchrl_hdt.envs.suite import Suite, Task
 __all__ = ["SPLITS", "task_splits", "validation_size", "evenly_spaced", "episode_seeds", "settings_key", "STAGES"]
 
 SPLITS = ("train", "validation", "test")
-#: the stages whose episodes get seeds (their index enters every seed)
-STAGES = ("eval-before", "online", "eval-after", "eval-train", "eval-curve")
+#: the stages whose episodes get seeds (their index enters every seed: new ones go at the end)
+STAGES = ("eval-before", "online", "eval-after", "eval-train", "eval-curve", "explore")
 
 
 def validation_size(n_train: int) -> int:
