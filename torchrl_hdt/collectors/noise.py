@@ -9,12 +9,12 @@ from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import AdditiveGaussianModule
 
-from torchrl_hdt.collectors.online import bounded_spec, per_env
+from torchrl_hdt.collectors.online import SeededExploration, bounded_spec, per_env
 
 __all__ = ["GaussianNoise"]
 
 
-class GaussianNoise(AdditiveGaussianModule):
+class GaussianNoise(SeededExploration, AdditiveGaussianModule):
     """Adds ``N(0, std^2)`` to every component of ``"action"`` at every step, clipped to the
     spec's ``[low, high]``: a nearby action, where ε-greedy (:class:`EpsilonGreedy`) replaces a
     fraction of the steps by uniform draws anywhere in the box.
@@ -58,22 +58,13 @@ class GaussianNoise(AdditiveGaussianModule):
         self.register_buffer("sigma_init", stds.clone())
         self.register_buffer("sigma_end", stds.clone())
         self.register_buffer("sigma", stds.clone())
-        self.register_buffer("low", spec.space.low.detach().float().clone())
-        self.register_buffer("high", spec.space.high.detach().float().clone())
-        self.explored_key = explored_key
-        self.out_keys = [action_key, explored_key]
-        self.generator = torch.Generator()
-        self.set_seed(seed)
-
-    def set_seed(self, seed: int) -> None:
-        self.generator.manual_seed(int(seed))
+        self._own_state(spec, action_key, explored_key, seed)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(self.action_key)
         batch, device = action.shape[:-1], action.device
         std = self.sigma
-        if std.dim() and std.shape[0] != batch[-1:].numel():
-            raise ValueError(f"{std.shape[0]} per-env noise scales for a batch of {tuple(batch)} actions")
+        self._check_batch(std, batch, "noise scales")
         explore = torch.zeros(batch, dtype=torch.bool, device=device)
         if exploration_type() in (ExplorationType.RANDOM, None) and bool(std.any()):
             std = std.to(device).reshape(*([1] * (len(batch) - 1)), -1) if std.dim() else std.to(device)

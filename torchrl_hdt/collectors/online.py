@@ -30,7 +30,7 @@ from torchrl_hdt.data.dataset import EPISODE_KEYS
 from torchrl_hdt.data.sampler import gather_windows
 from torchrl_hdt.envs.suite import Suite
 
-__all__ = ["EpsilonGreedy", "make_rollout_env", "episode_returns", "make_collector", "OnlineEpisodeBuffer",
+__all__ = ["EpsilonGreedy", "SeededExploration", "make_rollout_env", "episode_returns", "make_collector", "OnlineEpisodeBuffer",
            "ONLINE_KEYS", "RETURN_KEY"]
 
 #: where TorchRL's ``RewardSum`` (in :func:`make_rollout_env`) writes the return so far
@@ -62,7 +62,29 @@ def bounded_spec(low, high, spec: Bounded | None) -> Bounded:
     return spec
 
 
-class EpsilonGreedy(EGreedyModule):
+class SeededExploration:
+    """What :class:`EpsilonGreedy` and :class:`~torchrl_hdt.collectors.GaussianNoise` add to their
+    TorchRL module: the spec's bounds as buffers, the ``"explored"`` flags' key, their own seeded
+    ``torch.Generator`` (:meth:`set_seed`) and the check of per-env scales against the batch."""
+
+    def _own_state(self, spec: Bounded, action_key: NestedKey, explored_key: NestedKey, seed: int) -> None:
+        self.register_buffer("low", spec.space.low.detach().float().clone())
+        self.register_buffer("high", spec.space.high.detach().float().clone())
+        self.explored_key = explored_key
+        self.out_keys = [action_key, explored_key]
+        self.generator = torch.Generator()
+        self.set_seed(seed)
+
+    def set_seed(self, seed: int) -> None:
+        self.generator.manual_seed(int(seed))
+
+    @staticmethod
+    def _check_batch(scales: torch.Tensor, batch: torch.Size, what: str) -> None:
+        if scales.dim() and scales.shape[0] != batch[-1:].numel():
+            raise ValueError(f"{scales.shape[0]} per-env {what} for a batch of {tuple(batch)} actions")
+
+
+class EpsilonGreedy(SeededExploration, EGreedyModule):
     """TorchRL's ``EGreedyModule`` on a bounded continuous action, with a rate per env of the batch
     and the ``"explored"`` flags (bool ``[..., 1]``) that training needs to leave random actions
     out of the imitation targets.
@@ -106,22 +128,12 @@ class EpsilonGreedy(EGreedyModule):
         spec = bounded_spec(low, high, spec)
         super().__init__(spec, eps_init=1.0, eps_end=1.0, action_key=action_key)
         self.eps_init, self.eps_end, self.eps = rates, rates.clone(), rates.clone()  # the buffers, per env
-        self.register_buffer("low", spec.space.low.detach().float().clone())
-        self.register_buffer("high", spec.space.high.detach().float().clone())
-        self.explored_key = explored_key
-        self.out_keys = [action_key, explored_key]
-        self.generator = torch.Generator()
-        self.set_seed(seed)
-
-    def set_seed(self, seed: int) -> None:
-        self.generator.manual_seed(int(seed))
+        self._own_state(spec, action_key, explored_key, seed)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(self.action_key)
         batch, device = action.shape[:-1], action.device
-        if self.eps.dim() and self.eps.shape[0] != batch[-1:].numel():
-            raise ValueError(f"{self.eps.shape[0]} per-env exploration rates for a batch of "
-                             f"{tuple(batch)} actions")
+        self._check_batch(self.eps, batch, "exploration rates")
         explore = torch.zeros(batch, dtype=torch.bool, device=device)
         if exploration_type() in (ExplorationType.RANDOM, None) and bool(self.eps.any()):
             explore = torch.rand(batch, generator=self.generator).to(device) < self.eps.to(device)
