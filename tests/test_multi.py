@@ -3,7 +3,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_hdt.collectors import EnvSlice, EpsilonGreedy, ExplorationSlice, GaussianNoise, make_multi_collector, split_batch
+from torchrl_hdt.collectors import (EnvSlice, EpsilonGreedy, ExplorationSlice, GaussianNoise, make_multi_collector,
+                                    split_batch)
 
 
 def test_split_batch_covers_the_batch_in_order():

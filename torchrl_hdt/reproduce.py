@@ -53,21 +53,21 @@ import torch
 from torchrl_hdt.baselines.offline import BaselineOffline, run_baseline_offline
 from torchrl_hdt.baselines.simpl import SimplOffline, run_simpl_offline
 from torchrl_hdt.envs.suite import Suite, available_suites, get_suite
+from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.record.loggers import make_logger
-from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.train.adapt import demo_without_actions, prepare_adaptation
 from torchrl_hdt.train.comparison import IDENTITY, update_comparison
 from torchrl_hdt.train.compose import compose_pipeline
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import is_main
+from torchrl_hdt.train.exploration import exploration_spread, parse_exploration, spread_table
 from torchrl_hdt.train.figures import generated_adapters, plot_tsne
 from torchrl_hdt.train.methods import ABLATIONS, BASELINES, METHODS, ONLINE_RL_RULE, SCALES, get_method
 from torchrl_hdt.train.pipeline import run_main, run_offline
 from torchrl_hdt.train.probe import goal_probe
-from torchrl_hdt.train.exploration import exploration_spread, parse_exploration, spread_table
 from torchrl_hdt.train.protocol import SPLITS, episode_seeds, evenly_spaced, settings_key, task_splits
 from torchrl_hdt.train.runner import adaptation_dir, run_adaptation
 from torchrl_hdt.train.selection import LFO_RULES, rule_settings
@@ -222,7 +222,8 @@ def _explore(args, p: Plan) -> dict:
     for method in map(get_method, args.methods):
         cfg = p.base.replace(model=method.model(args.scale), **method.settings)
         off = _offline(method, args, p, cfg, None, not args.quiet)
-        directory = p.root / "explore" / f"{method.name}-{settings_key(off.key, method.init, args.explore, args.explore_episodes, cfg.context)}"
+        key = settings_key(off.key, method.init, args.explore, args.explore_episodes, cfg.context)
+        directory = p.root / "explore" / f"{method.name}-{key}"
         per_task = {}
         for name in p.tasks:
             path = directory / f"{name}.json"
@@ -231,9 +232,9 @@ def _explore(args, p: Plan) -> dict:
                 demo = demo_without_actions(off.dataset.demos(name)[0])
                 torch.manual_seed(episode_seeds(0, task.task_id, "eval-before", 0, 1)[0])  # HDT-Rand's init
                 adaptation = prepare_adaptation(off.spec, off.backbone, off.hypernet, demo, init=method.init)
-                spread = exploration_spread(p.suite, task, adaptation.actor, float(demo["return_to_go"][0]), args.explore,
-                                            episode_seeds(0, task.task_id, "explore", 0, args.explore_episodes),
-                                            cfg.context, cfg.autocast)
+                seeds = episode_seeds(0, task.task_id, "explore", 0, args.explore_episodes)
+                spread = exploration_spread(p.suite, task, adaptation.actor, float(demo["return_to_go"][0]),
+                                            args.explore, seeds, cfg.context, cfg.autocast)
                 write_json(path, spread)
             per_task[name] = read_json(path, f"delete it to redo that task: rm {path}")
         results[method.label] = per_task

@@ -4,6 +4,6 @@ from torchrl_hdt.collectors.noise import GaussianNoise
 from torchrl_hdt.collectors.online import (ONLINE_KEYS, RETURN_KEY, EpsilonGreedy, OnlineEpisodeBuffer,
                                            episode_returns, make_collector, make_rollout_env)
 
-__all__ = ["EpsilonGreedy", "GaussianNoise", "OnlineEpisodeBuffer", "episode_returns", "make_collector", "make_rollout_env",
-           "ONLINE_KEYS", "RETURN_KEY", "EnvSlice", "ExplorationSlice", "make_multi_collector",
+__all__ = ["EpsilonGreedy", "GaussianNoise", "OnlineEpisodeBuffer", "episode_returns", "make_collector",
+           "make_rollout_env", "ONLINE_KEYS", "RETURN_KEY", "EnvSlice", "ExplorationSlice", "make_multi_collector",
            "rollout_env_slice", "split_batch"]

@@ -20,9 +20,9 @@ class GaussianNoise(SeededExploration, AdditiveGaussianModule):
     fraction of the steps by uniform draws anywhere in the box.
 
     On Meta-World, where an action moves the gripper, ε = 0.2 uniform actions throw a good
-    policy off its path (ML45 validation, push: mean return 1,161 greedy, 299 with ε = 0.2,
-    907 with std 0.2; README, "Meta-World ML45 on a CPU"), while both spread the returns the
-    reward-only selection rule reads.
+    policy off its path (ML45 validation, push: mean return 954 greedy, 379 with ε = 0.2, 721
+    with std 0.2; ``python -m torchrl_hdt.reproduce --explore``, README, "Meta-World ML45 on a
+    CPU"), while both spread the returns the reward-only selection rule reads.
 
     Every step of an env with ``std > 0`` is flagged ``"explored"`` (bool ``[..., 1]``): the
     action executed is not the policy's, so :func:`~torchrl_hdt.train.selection.imitation_mask`
@@ -71,7 +71,7 @@ class GaussianNoise(SeededExploration, AdditiveGaussianModule):
             explore = (std > 0).expand(batch)
             noise = torch.randn(action.shape, generator=self.generator).to(device)
             noisy = action + std.unsqueeze(-1) * noise
-            tensordict.set(self.action_key,
-                           torch.minimum(torch.maximum(noisy, self.low.to(device)), self.high.to(device)).to(action.dtype))
+            clipped = torch.minimum(torch.maximum(noisy, self.low.to(device)), self.high.to(device))
+            tensordict.set(self.action_key, clipped.to(action.dtype))
         tensordict.set(self.explored_key, explore.unsqueeze(-1))
         return tensordict

@@ -30,8 +30,8 @@ from torchrl_hdt.data.dataset import EPISODE_KEYS
 from torchrl_hdt.data.sampler import gather_windows
 from torchrl_hdt.envs.suite import Suite
 
-__all__ = ["EpsilonGreedy", "SeededExploration", "make_rollout_env", "episode_returns", "make_collector", "OnlineEpisodeBuffer",
-           "ONLINE_KEYS", "RETURN_KEY"]
+__all__ = ["EpsilonGreedy", "SeededExploration", "make_rollout_env", "episode_returns", "make_collector",
+           "OnlineEpisodeBuffer", "ONLINE_KEYS", "RETURN_KEY"]
 
 #: where TorchRL's ``RewardSum`` (in :func:`make_rollout_env`) writes the return so far
 RETURN_KEY = "episode_reward"
@@ -45,10 +45,9 @@ ONLINE_KEYS = (*(k for k in EPISODE_KEYS if k != "timestep"), "explored", ("next
 def per_env(values, name: str, upper: float | None) -> torch.Tensor:
     """An exploration scale (ε, a noise std), one for all envs or a 1-D sequence of one per env,
     as a float tensor, checked: in ``[0, upper]`` (``upper=None``: ``>= 0``)."""
-    scales = torch.as_tensor(values, dtype=torch.float32)
-    if scales.dim() > 1 or not bool(((scales >= 0) & (scales <= (float("inf") if upper is None else upper))).all()):
-        bound = "[0, inf)" if upper is None else f"[0, {upper:g}]"
-        raise ValueError(f"{name} must be in {bound} or a 1-D sequence of such values, got {values}")
+    scales, top = torch.as_tensor(values, dtype=torch.float32), float("inf") if upper is None else upper
+    if scales.dim() > 1 or not bool(((scales >= 0) & (scales <= top)).all()):
+        raise ValueError(f"{name} must be in [0, {top:g}] or a 1-D sequence of such values, got {values}")
     return scales
 
 
