@@ -47,8 +47,9 @@ def test_a_changed_model_is_a_spec():
 
 @pytest.mark.parametrize("overrides, match", [
     (["lfo.lrr=1e-3"], "Could not override 'lfo.lrr'"),            # unknown key
+    (["lfo.exploraton=gaussian"], r"\(did you mean lfo.exploration\?\)"),  # ... a close one named
     (["+lfo.lrr=1e-3"], "unknown setting 'lfo.lrr'"),              # an added unknown key
-    (["nope=1"], "Could not override 'nope'"),
+    (["nope=1"], r"Could not override 'nope'\. To append to your config use \+nope=1$"),  # none close
     (["lfo.train_on=best"], "lfo.train_on must be one of"),        # bad Literal
     (["log.logger=visdom"], "log.logger must be one of"),
     (["autocast=maybe"], "autocast must be one of"),

@@ -26,10 +26,12 @@ Examples:
     >>> compose_pipeline("tiny", ["lfo.lrr=1e-3"])
     Traceback (most recent call last):
     ...
-    ValueError: Could not override 'lfo.lrr'. To append to your config use +lfo.lrr=1e-3
+    ValueError: Could not override 'lfo.lrr'. To append to your config use +lfo.lrr=1e-3 (did you mean lfo.lr?)
 """
 from __future__ import annotations
 
+import difflib
+import re
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Sequence
@@ -88,7 +90,9 @@ def compose_config(config_name: str, overrides: Sequence[str] = (), config_dir: 
         with init:
             cfg = compose(config_name, overrides=list(overrides), return_hydra_config=True)
     except (HydraException, OmegaConfBaseException) as e:
-        raise ValueError(_one_line(e)) from None
+        message = _one_line(e)
+        unknown = re.match(r"Could not override '([^']+)'", message)
+        raise ValueError(message + (_close_settings(unknown.group(1)) if unknown else "")) from None
     choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
     with open_dict(cfg):
         del cfg["hydra"]
@@ -97,6 +101,16 @@ def compose_config(config_name: str, overrides: Sequence[str] = (), config_dir: 
 
 def _one_line(error: Exception) -> str:
     return " ".join(str(error).split())
+
+
+def _close_settings(key: str) -> str:
+    """`` (did you mean lfo.lr?)`` for a mistyped pipeline setting, else nothing."""
+    def names(node: dict, prefix: str = "") -> list[str]:
+        return [n for k, v in node.items()
+                for n in (names(v, f"{prefix}{k}.") if isinstance(v, dict) else [f"{prefix}{k}"])]
+
+    close = difflib.get_close_matches(key, names(PipelineConfig().to_dict()), n=3, cutoff=0.8)
+    return f" (did you mean {' or '.join(close)}?)" if close else ""
 
 
 def split_config(cfg, choices: dict) -> tuple[PipelineConfig, dict]:
