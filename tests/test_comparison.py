@@ -3,7 +3,8 @@ import json
 
 import pytest
 
-from torchrl_hdt.train.comparison import labels, measured_seconds, merge_comparisons, update_comparison, write_comparison
+from torchrl_hdt.train.comparison import (SETTINGS, labels, measured_seconds, merge_comparisons, update_comparison,
+                                          write_comparison)
 from torchrl_hdt.train.runner import TaskResult
 from torchrl_hdt.train.tables import summarize_row
 
@@ -165,6 +166,11 @@ def test_the_measured_cost_counts_a_shared_checkpoint_and_result_once_and_surviv
     assert twin_cost["adaptation"] == 36.0 + 8.0 and twin_cost["per_method"]["HDT [success]"]["offline"] == 90.0
     new["meta"]["offline_seconds"] = {"BC": {"bc-c/offline-bc": None}}  # a checkpoint from before the record
     assert measured_seconds(merge_comparisons(old, new))["offline"] is None
+    # ... unless another method recorded the same checkpoint's time: DT read HDT's DT back
+    old["meta"]["offline_seconds"]["DT"] = {"pretrain-a/pretrain": None}
+    assert measured_seconds(old)["per_method"]["DT"]["offline"] == 60.0 and measured_seconds(old)["offline"] == 90.0
+    old["meta"]["offline_seconds"]["HDT"]["pretrain-a/pretrain"] = None  # nobody recorded it
+    assert measured_seconds(old)["offline"] is None and measured_seconds(old)["per_method"]["DT"]["offline"] is None
     del new["meta"]["offline_seconds"]  # a table stored before the record: no offline cost for BC
     cost = measured_seconds(merge_comparisons(old, new))
     assert cost["offline"] is None and cost["total"] is None and cost["adaptation"] == 36.0
@@ -180,3 +186,27 @@ def test_the_goal_probe_is_tabled_and_kept_by_a_run_without_one(tmp_path):
     text = write_comparison(merged, tmp_path)
     assert "| features | train_loo | test |" in text and "| generated adapters | 0.40 (chance 2.00) | 2.50 (chance 2.60) |" in text
     assert "Goal probe" not in write_comparison(comparison({"BC": 0.7}, "cpu"), tmp_path / "none")
+
+
+def test_the_table_says_which_overrides_each_rows_settings_ran_with(tmp_path):
+    """Rows measured with other settings are named, a joined row keeping its kept setting's."""
+    def run(methods, overrides, settings=("meta-il", "meta-lfo")):
+        part = comparison(methods, "cpu")
+        for label in methods:
+            for setting in ("meta-il", "meta-lfo"):
+                if setting not in settings:
+                    part["results"][label][setting] = []  # the setting did not run
+        part["meta"][SETTINGS] = {label: {s: list(overrides) for s in settings} for label in methods}
+        return part
+
+    same = merge_comparisons(run({"HDT": 0.5}, ["lfo.lr=1e-3"]), run({"DT": 0.6}, ["lfo.lr=1e-3"]))
+    assert "preset, every row: `lfo.lr=1e-3`\n" in write_comparison(same, tmp_path / "same")
+    merged = merge_comparisons(same, run({"HDT": 0.7}, ["lfo.lr=1e-4"], settings=("meta-lfo",)))
+    assert merged["meta"][SETTINGS]["HDT"] == {"meta-il": ["lfo.lr=1e-3"], "meta-lfo": ["lfo.lr=1e-4"]}
+    text = write_comparison(merged, tmp_path / "mixed")
+    assert ("**differ by row**: HDT: meta-lfo `lfo.lr=1e-4`, meta-il `lfo.lr=1e-3`; "
+            "DT: meta-lfo `lfo.lr=1e-3`, meta-il `lfo.lr=1e-3`") in text
+    unrecorded = comparison({"PDT": 0.4}, "cpu")  # stored before the record
+    assert "PDT: meta-lfo not recorded, meta-il not recorded" in write_comparison(
+        merge_comparisons(merged, unrecorded), tmp_path / "old")
+    assert "every row: none" in write_comparison(run({"BC": 0.5}, []), tmp_path / "none")

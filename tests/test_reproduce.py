@@ -7,7 +7,7 @@ import pytest
 from conftest import run_reproduce
 
 from torchrl_hdt.reproduce import summary_rows
-from torchrl_hdt.train.comparison import measured_seconds
+from torchrl_hdt.train.comparison import SETTINGS, measured_seconds
 from torchrl_hdt.train.methods import METHODS
 from torchrl_hdt.train.selection import LFO_RULES
 from torchrl_hdt.train.tables import ROW_KEYS
@@ -75,8 +75,8 @@ def test_rerun_trains_nothing_and_gives_the_same_rows(run):
 
 def test_docs_take_only_the_methods_a_run_measured(run, tmp_path):
     run_dir, _ = run  # its run directory holds every method's rows
-    for method in ("dt", "hdt"):  # both read back from the run directory
-        proc = reproduce(run_dir, "--methods", method, "--docs", str(tmp_path))
+    for method, overrides in (("dt", ["lfo.collector_workers=1"]), ("hdt", [])):  # both read back from the run
+        proc = reproduce(run_dir, "--methods", method, "--docs", str(tmp_path), *overrides)  # directory
         assert proc.returncode == 0, proc.stderr[-3000:]
         stored = json.loads((tmp_path / "pointmaze-goal-observable-tiny-test.json").read_text())
         if method == "dt":  # the earlier runs' other methods stayed out, and no t-SNE was drawn by this run
@@ -84,6 +84,12 @@ def test_docs_take_only_the_methods_a_run_measured(run, tmp_path):
             assert not list(tmp_path.glob("*tsne*"))
     assert {r["method"] for r in stored["rows"]} == {"DT (full fine-tuning)", "HDT"}
     assert (tmp_path / "pointmaze-goal-observable-tiny-test-tsne_adapters.png").is_file() and stored["meta"]["goal_probe"]
+    # what each row's settings ran with (collector_workers is in no key)
+    settings = {row["method"]: stored["meta"][SETTINGS][row["label"]] for row in stored["rows"]}
+    ran = ("no-ft-train", "meta-il", "meta-lfo")
+    assert settings["DT (full fine-tuning)"] == {s: ["lfo.collector_workers=1"] for s in ran}
+    assert settings["HDT"] == {s: [] for s in ran}
+    assert "preset **differ by row**: DT" in (tmp_path / "pointmaze-goal-observable-tiny-test.md").read_text()
     run_table = json.loads((run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json").read_text())
     assert len(run_table["rows"]) == len(METHODS) * len(LFO_RULES)  # the run directory keeps every method
 

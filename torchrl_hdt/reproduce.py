@@ -59,7 +59,7 @@ from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
 from torchrl_hdt.record.loggers import make_logger
 from torchrl_hdt.train.adapt import demo_without_actions, prepare_adaptation
-from torchrl_hdt.train.comparison import IDENTITY, update_comparison
+from torchrl_hdt.train.comparison import IDENTITY, SETTINGS, update_comparison
 from torchrl_hdt.train.compose import compose_pipeline
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import is_main
@@ -311,7 +311,9 @@ def _compare(args, p: Plan) -> dict:
             "config": base.to_dict(), "overrides": args.overrides, "rules": {r: LFO_RULES[r] for r in args.rules},
             "machine": machine_summary(), "machines": {label: machine_summary() for label in raw},
             "torch_threads": torch.get_num_threads(), "wall_time_s": timing, "offline_seconds": offline_seconds,
-            "tsne": tsne, "goal_probe": probe}
+            "tsne": tsne, "goal_probe": probe,
+            SETTINGS: {label: {k: list(args.overrides) for k, v in results.items() if v}
+                       for label, results in raw.items()}}
     # earlier runs of other methods on this run directory stay in its table (a method's row is replaced)
     new = {"meta": meta, "rows": rows, "results": raw}
     result, text = update_comparison(new, out)

@@ -38,6 +38,9 @@ IDENTITY = ("suite", "observation", "scale", "split")
 ROW_LABELS = ("suite", "observation", "scale", "method", "rule", "split", "finetuned", "finetuned_percent")
 #: per-method dictionaries of ``meta`` (merged by label)
 PER_METHOD = ("train_tasks_evaluated", "wall_time_s", "offline_seconds", "machines")
+#: ``meta[SETTINGS]``: per label, per setting that ran (``"meta-il"``, ``"meta-lfo"``...), the Hydra
+#: overrides it ran with, so a table whose rows were measured with different settings says so
+SETTINGS = "overrides_by_setting"
 
 
 def labels(comparison: dict) -> list[str]:
@@ -73,6 +76,11 @@ def merge_comparisons(old: dict, new: dict) -> dict:
         then, now = old_meta.get("machines", {}).get(label), new_meta.get("machines", {}).get(label)
         if then and now and then != now and kept:
             meta["machines"][label] = f"{now} ({', '.join(ran)}); {then} ({', '.join(kept)})"
+    old_settings, new_settings = old_meta.get(SETTINGS, {}), new_meta.get(SETTINGS, {})
+    meta[SETTINGS] = {**old_settings, **new_settings}
+    for label, (_, kept) in joined.items():  # a joined row keeps the overrides of the settings it kept
+        then = {k: v for k, v in old_settings.get(label, {}).items() if k in kept}
+        meta[SETTINGS][label] = {**then, **new_settings.get(label, {})}
     meta.pop("adaptation_seconds", None)  # stored before it was derived from the results (measured_seconds)
     meta["tasks"] = list(dict.fromkeys([*old_meta.get("tasks", []), *new_meta.get("tasks", [])]))
     for key in ("tsne", "goal_probe"):  # drawn by the run that trained HDT: the newest such run's
@@ -105,9 +113,11 @@ def measured_seconds(comparison: dict) -> dict:
     stage's training time, each checkpoint counted once however many methods share it (``None``
     when a method's stages predate that record); ``adaptation``, every (task, seed) result's own
     ``wall_s``, each result once (rows of one method under several meta-LfO rules share their
-    meta-IL results); ``total``, their sum (``None`` with ``offline``); ``per_method``:
-    ``{label: {"offline", "adaptation"}}`` (a shared pre-trained DT in each of its methods; the
-    offline stages are recorded by method, ``row["method"]``, and shared by its rows of several rules).
+    meta-IL results); a checkpoint one method read back from before the record takes the time
+    another method of the table recorded for it; ``total``, their sum (``None`` with
+    ``offline``); ``per_method``: ``{label: {"offline", "adaptation"}}`` (a shared pre-trained
+    DT in each of its methods; the offline stages are recorded by method, ``row["method"]``, and
+    shared by its rows of several rules).
 
     Examples:
         >>> result = lambda s: {"task": "t", "seed": 0, "setting": "meta-il", "wall_s": s}
@@ -120,8 +130,14 @@ def measured_seconds(comparison: dict) -> dict:
     """
     per_method, all_stages, all_results = {}, {}, {}
     recorded = comparison["meta"].get("offline_seconds", {})
+    seconds = {}  # per checkpoint: its time as any method that trained it recorded it (the others read it back)
+    for stages in recorded.values():
+        for stage, s in stages.items():
+            if seconds.get(stage) is None:
+                seconds[stage] = s
     for label, row in zip(labels(comparison), comparison["rows"]):
-        stages = recorded.get(row.get("method", label)) or {}  # by method: its rows of several rules share them
+        # by method: its rows of several rules share them
+        stages = {stage: seconds[stage] for stage in recorded.get(row.get("method", label)) or {}}
         results = {json.dumps(r, sort_keys=True): r["wall_s"] for rs in comparison["results"][label].values() for r in rs}
         known = bool(stages) and None not in stages.values()
         per_method[label] = {"offline": round(sum(stages.values()), 1) if known else None,
@@ -151,6 +167,24 @@ def _provenance(comparison: dict) -> str:
             f"{cost['total'] if recorded else 'unknown'}; per method (offline stages, a shared pre-trained DT in "
             f"each; adaptation) (s): {per_method}; wall time of the last run over each method, cached parts "
             f"included (s): {meta.get('wall_time_s', {})}")
+
+
+def _overrides_text(overrides: list[str] | None) -> str:
+    return "not recorded" if overrides is None else " ".join(f"`{o}`" for o in overrides) or "none"
+
+
+def _settings_text(comparison: dict) -> str:
+    """The Hydra overrides each row's settings ran with (one line when every row shares them)."""
+    recorded, preset = comparison["meta"].get(SETTINGS, {}), comparison["meta"]["scale"]
+    by_row = {label: {setting: _overrides_text(recorded.get(label, {}).get(setting))
+                      for setting, results in comparison["results"][label].items() if results}
+              for label in labels(comparison)}
+    texts = {text for settings in by_row.values() for text in settings.values()}
+    if len(texts) <= 1:
+        return f"Hydra overrides over the `{preset}` preset, every row: {texts.pop() if texts else 'none'}"
+    return f"Hydra overrides over the `{preset}` preset **differ by row**: " + "; ".join(
+        f"{label}: " + ", ".join(f"{setting} {text}" for setting, text in settings.items())
+        for label, settings in by_row.items())
 
 
 def _probe_text(probe: dict | None) -> str:
@@ -202,7 +236,8 @@ def write_comparison(comparison: dict, directory: str | Path, stem: str = "", ts
         shutil.copyfile(tsne, path("tsne_adapters", ".png"))
     per_task_text = (f"Per task, meta-LfO: success before → after (data efficiency)\n\n{markdown_per_task(tables)}\n"
                      if tables else "")  # none where no method of the table adapts online (BC, TD3+BC)
-    text = (f"# {title}\n\n{_provenance(comparison)}\n\n{markdown_table(comparison['rows'])}\n\n"
+    text = (f"# {title}\n\n{_provenance(comparison)}\n\n{_settings_text(comparison)}\n\n"
+            f"{markdown_table(comparison['rows'])}\n\n"
             + per_task_text + _probe_text(meta.get("goal_probe")))
     json_path, md_path = _stored(directory, stem)
     write_json(json_path, {**comparison, "per_task": tables})
