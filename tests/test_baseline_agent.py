@@ -75,6 +75,24 @@ def test_state_round_trips_with_the_statistics(algorithm):
     assert a.update(data).keys() == b.update(data).keys()
 
 
+def test_cqls_warm_up_clones_the_data_actions_then_trains_the_actor_through_q():
+    data = batch()
+    data["action"] = 0.8 * data["observation"][:, :ACT].tanh()  # an expert the actor can clone
+    warm = Agent(dataclasses.replace(get_baseline_preset("cql"), hidden=(32, 32), actor_lr=1e-3, bc_warmup=300), OBS, ACT)
+    cold = Agent(dataclasses.replace(warm.spec, bc_warmup=0), OBS, ACT)
+    terms = [warm.update(data) for _ in range(300)]
+    for _ in range(300):
+        cold.update(data)
+    assert all("loss_actor_bc" in t and "loss_actor" not in t for t in terms)
+    assert terms[-1]["loss_actor_bc"] < terms[0]["loss_actor_bc"]
+    error = {name: torch.nn.functional.mse_loss(a.policy(data.clone())["action"], data["action"]).item()
+             for name, a in (("warm", warm), ("cold", cold))}
+    assert error["warm"] < 0.5 * error["cold"], error  # cloned: its greedy actions are the data's
+    resumed = Agent(warm.spec, OBS, ACT)
+    resumed.load_state_dict(warm.state_dict())  # the count travels: the warm-up is over
+    assert resumed.updates == 300 and "loss_actor" in resumed.update(data) and "loss_actor_bc" not in warm.update(data)
+
+
 def test_non_finite_losses_are_refused():
     data = batch()
     data["next", "reward"][0] = float("nan")

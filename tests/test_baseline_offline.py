@@ -102,3 +102,11 @@ def test_an_absent_gpu_is_refused_before_any_work(tmp_path, fit):
 def test_the_agent_lives_on_the_configured_device(iql):
     assert iql.agent.device == torch.device("cpu") and iql.new_agent().device == iql.agent.device
     assert all(p.device.type == "cpu" for p in iql.new_agent().parameters())
+
+
+def test_cqls_warm_up_may_end_inside_an_iteration(root):
+    """3 updates an iteration, warm-up 4: the second iteration's metrics average each actor term
+    over the updates that had it (they once raised a KeyError)."""
+    assert CFG.offline.pretrain_iterations >= 2
+    cql = train(root, "cql", spec=spec("cql", bc_warmup=4))
+    assert cql.agent.updates == 3 * CFG.offline.pretrain_iterations and cql.key != train(root, "cql").key

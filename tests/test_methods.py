@@ -57,13 +57,13 @@ def test_the_offline_rl_baselines_are_methods_of_their_own_kind():
     from torchrl_hdt.baselines.specs import BASELINE_PRESETS
     from torchrl_hdt.train.methods import BASELINES, Method
 
-    assert [m.label for m in BASELINES.values()] == ["BC", "TD3+BC", "CQL", "IQL", "SiMPL"]
+    assert [m.label for m in BASELINES.values()] == ["BC", "TD3+BC", "CQL", "IQL", "CQL, BC warm-up", "SiMPL"]
     presets = {"baseline": BASELINE_PRESETS, "simpl": SIMPL_PRESETS}
     assert all(m.model(s) in presets[m.kind] for m in BASELINES.values() for s in SCALES)
-    assert [m.kind for m in BASELINES.values()] == ["baseline"] * 4 + ["simpl"]
+    assert [m.kind for m in BASELINES.values()] == ["baseline"] * 5 + ["simpl"]
     assert {n: m.adapts for n, m in BASELINES.items()} == {  # as the paper: BC, TD3+BC offline, SiMPL online
         "bc": ("meta-il",), "td3bc": ("meta-il",), "cql": ("meta-il", "meta-lfo"), "iql": ("meta-il", "meta-lfo"),
-        "simpl": ("meta-lfo",)}
+        "cql-bc": ("meta-il", "meta-lfo"), "simpl": ("meta-lfo",)}
     with pytest.raises(ValueError, match="adapts must be some of"):
         Method("x", "X", {"small": "bc"}, adapts=("meta-rl",))
     assert not set(BASELINES) & set(METHODS)  # not run by default

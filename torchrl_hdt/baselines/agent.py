@@ -3,8 +3,9 @@
 The losses are TorchRL's, never re-implemented: ``TD3BCLoss``, ``CQLLoss`` and ``IQLLoss`` (two
 Q-networks each, targets updated by ``SoftUpdate``), and for BC the action-MSE loss every HDT stage
 uses (:func:`~torchrl_hdt.objectives.make_dt_loss`, TorchRL's ``DTLoss`` on the actor's ``"action"``). Every
-``loss_*`` term of a loss (but CQL's warm-up ``loss_actor_bc``) is summed into one backward pass and one Adam step (TorchRL's losses
-detach what each term must not train), with the actor's parameters at ``actor_lr`` and the rest
+``loss_*`` term of a loss is summed into one backward pass and one Adam step (TorchRL's losses
+detach what each term must not train), CQL's actor term being ``loss_actor_bc`` for the first
+``spec.bc_warmup`` updates and ``loss_actor`` after, with the actor's parameters at ``actor_lr`` and the rest
 (critics, CQL's entropy coefficient) at ``critic_lr``. The networks live on ``device``; batches
 come from the CPU and are moved there (:func:`~torchrl_hdt.device.to_device`), as the DT's.
 
@@ -36,10 +37,6 @@ from torchrl_hdt.device import to_device
 from torchrl_hdt.objectives import make_dt_loss
 
 __all__ = ["Agent", "make_loss"]
-
-#: loss terms not optimised: CQL's behaviour-cloning actor loss, which TorchRL's CQL recipe uses
-#: instead of ``loss_actor`` during a warm-up (d3rlpy's CQL, the paper's, has none)
-UNUSED_TERMS = ("loss_actor_bc",)
 
 
 def make_loss(spec: BaselineSpec, actor: TensorDictModuleBase, obs_dim: int, act_dim: int,
@@ -100,6 +97,7 @@ class Agent:
         self.optimizer = torch.optim.Adam(groups)
         self.target_updater = None if spec.algorithm == "bc" else SoftUpdate(self.loss, tau=spec.tau)
         self.policy = GreedyPolicy(self.actor)
+        self.updates = 0  # gradient steps taken (CQL's warm-up ends after spec.bc_warmup)
 
     def parameters(self) -> list[nn.Parameter]:
         """Everything the optimiser trains."""
@@ -107,9 +105,12 @@ class Agent:
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """One gradient step on ``batch`` (transitions, moved to the agent's device); returns
-        ``"loss"`` and every ``loss_*`` term."""
+        ``"loss"`` and every ``loss_*`` term optimised."""
         out = self.loss(to_device(batch, self.device).clone(False))
-        terms = {k: v for k, v in out.items() if k.startswith("loss") and k not in UNUSED_TERMS}
+        unused = None  # CQL trains its actor on one term: the BC one during the warm-up, through Q after
+        if self.spec.algorithm == "cql":
+            unused = "loss_actor" if self.updates < self.spec.bc_warmup else "loss_actor_bc"
+        terms = {k: v for k, v in out.items() if k.startswith("loss") and k != unused}
         loss = sum(terms.values())
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite {self.spec.algorithm} loss {terms}: check the data and learning rates")
@@ -118,6 +119,7 @@ class Agent:
         self.optimizer.step()
         if self.target_updater is not None:
             self.target_updater.step()
+        self.updates += 1
         return {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in terms.items() if k != "loss"}}
 
     @property
@@ -126,8 +128,9 @@ class Agent:
         return sum(p.numel() for p in self.parameters())
 
     def state_dict(self) -> dict:
-        return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict()}
+        return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(), "updates": self.updates}
 
     def load_state_dict(self, state: dict) -> None:
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = state.get("updates", 0)  # a checkpoint from before the count had no warm-up

@@ -110,7 +110,9 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     def step(_: int) -> dict:
         agent.actor.train()
         metrics = [agent.update(buffer.sample()) for _ in range(spec.updates_per_iteration)]
-        return {k: sum(m[k] for m in metrics) / len(metrics) for k in metrics[0]}
+        # CQL's warm-up may end inside an iteration: each term averaged over the updates that had it
+        terms = {k: [m[k] for m in metrics if k in m] for k in dict.fromkeys(k for m in metrics for k in m)}
+        return {k: sum(v) / len(v) for k, v in terms.items()}
 
     torch.manual_seed(seed)
     done = Stage(f"offline-{spec.algorithm}", directory, cfg.offline.pretrain_iterations, cfg.checkpoint_interval,

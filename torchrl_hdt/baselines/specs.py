@@ -17,7 +17,7 @@ Examples:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from torchrl_hdt.baselines.networks import ACTORS
 
@@ -46,6 +46,9 @@ class BaselineSpec:
         actor: the actor's distribution (:data:`~torchrl_hdt.baselines.networks.ACTORS`):
             ``"deterministic"`` (BC, TD3+BC), ``"tanh-normal"`` (CQL, SAC's) or ``"normal"``
             (IQL's own: a ``tanh`` mean and a state-independent scale, no squashing).
+        bc_warmup: CQL only: the first ``bc_warmup`` updates train the actor on TorchRL's
+            ``loss_actor_bc`` (the data actions' log-likelihood, the warm-up of TorchRL's CQL
+            recipe) instead of ``loss_actor`` (through Q); 0, d3rlpy's CQL, has none.
     """
 
     algorithm: str
@@ -58,6 +61,7 @@ class BaselineSpec:
     tau: float = 0.005
     loss_kwargs: dict = field(default_factory=dict, hash=False)
     actor: str = "deterministic"
+    bc_warmup: int = 0
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -68,6 +72,8 @@ class BaselineSpec:
             raise ValueError(f"actor must be one of {', '.join(ACTORS)}, got {self.actor!r}")
         if self.algorithm in ("cql", "iql") and self.actor == "deterministic":
             raise ValueError(f"{self.algorithm} needs a probabilistic actor (tanh-normal or normal)")
+        if self.bc_warmup < 0 or (self.bc_warmup and self.algorithm != "cql"):
+            raise ValueError(f"bc_warmup is CQL's actor warm-up (>= 0 updates), got {self.bc_warmup} for {self.algorithm}")
         if self.batch_size < 1 or self.updates_per_iteration < 1:
             raise ValueError("batch_size and updates_per_iteration must be >= 1")
         if not (self.actor_lr > 0 and self.critic_lr > 0 and 0 <= self.gamma <= 1 and 0 < self.tau <= 1):
@@ -85,6 +91,9 @@ BASELINE_PRESETS: dict[str, BaselineSpec] = {
     "cql": BaselineSpec("cql", actor_lr=1e-4, loss_kwargs={"min_q_weight": 5.0, "num_random": 10}, actor="tanh-normal"),
     "iql": BaselineSpec("iql", loss_kwargs={"expectile": 0.7, "temperature": 3.0}, actor="normal"),
 }
+#: a named variant outside the paper's d3rlpy settings: CQL whose actor first clones the data's
+#: actions for 1,000 updates (TorchRL's CQL recipe's warm-up; a quarter of the ``small`` preset's 4,000)
+BASELINE_PRESETS["cql-bc"] = replace(BASELINE_PRESETS["cql"], bc_warmup=1000)
 
 
 def get_baseline_preset(name: str) -> BaselineSpec:

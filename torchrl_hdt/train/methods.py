@@ -107,11 +107,12 @@ ABLATIONS: dict[str, Method] = {m.name: m for m in (
 
 
 #: the offline-RL baselines of the paper's appendix (``--methods bc td3bc cql iql``; meta-LfO
-#: for CQL and IQL only, as there) and SiMPL (``--methods simpl``; meta-LfO only, as the paper)
+#: for CQL and IQL only, as there; ``cql-bc``: CQL with its actor's behaviour-cloning warm-up) and SiMPL (``--methods simpl``; meta-LfO only, as the paper)
 BASELINES: dict[str, Method] = {m.name: m for m in (
     *(Method(name, label, {"small": name, "paper": name}, kind="baseline",
              adapts=ADAPTATIONS if ALGORITHMS[name] else ("meta-il",))
       for name, label in (("bc", "BC"), ("td3bc", "TD3+BC"), ("cql", "CQL"), ("iql", "IQL"))),
+    Method("cql-bc", "CQL, BC warm-up", {"small": "cql-bc", "paper": "cql-bc"}, kind="baseline"),
     Method("simpl", "SiMPL", {"small": "simpl", "paper": "simpl"}, kind="simpl", adapts=("meta-lfo",)))}
 
 
