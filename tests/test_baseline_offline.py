@@ -99,6 +99,15 @@ def test_an_absent_gpu_is_refused_before_any_work(tmp_path, fit):
     assert not any(tmp_path.iterdir())
 
 
+def test_the_offline_agent_is_its_seeds_whatever_drew_random_numbers_before(root, iql, tmp_path):
+    """A second run directory on the same data, after other random draws, trains the same networks."""
+    torch.rand(7)
+    again = run_baseline_offline("pointmaze", CFG.replace(model="iql"), tmp_path, root / "data", workers=1,
+                                 progress=False, suite_kwargs={"max_episode_steps": T}, spec=spec("iql"))
+    assert again.key == iql.key
+    assert all(torch.equal(a, b) for a, b in zip(iql.agent.parameters(), again.agent.parameters(), strict=True))
+
+
 def test_the_agent_lives_on_the_configured_device(iql):
     assert iql.agent.device == torch.device("cpu") and iql.new_agent().device == iql.agent.device
     assert all(p.device.type == "cpu" for p in iql.new_agent().parameters())

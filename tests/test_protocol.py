@@ -114,3 +114,21 @@ def test_a_changed_offline_setting_never_reuses_a_checkpoint(tmp_path):
     for a, b in zip(again.backbone.parameters(), changed.backbone.parameters()):
         assert a.shape == b.shape
     assert any(not torch.equal(a, b) for a, b in zip(again.backbone.parameters(), changed.backbone.parameters()))
+
+
+def test_the_offline_models_are_their_seeds_whatever_drew_random_numbers_before(tmp_path):
+    """Two runs of one command once trained different models: the initial weights came from
+    whatever state torch's global generator was left in (imports, collection) before the build."""
+    from torchrl_hdt.train.pipeline import run_offline
+
+    cfg = get_training_preset("tiny")
+    common = dict(workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
+    first = run_offline("pointmaze", cfg, tmp_path / "a", tmp_path / "data", **common)
+    torch.rand(7)  # another history before the second run (its data is already collected)
+    again = run_offline("pointmaze", cfg, tmp_path / "b", tmp_path / "data", **common)
+    other = run_offline("pointmaze", cfg, tmp_path / "c", tmp_path / "data1", seed=1, **common)
+    for module in ("backbone", "hypernet"):
+        same = [torch.equal(a, b) for a, b in zip(getattr(first, module).parameters(),
+                                                  getattr(again, module).parameters())]
+        assert all(same), module
+    assert not all(torch.equal(a, b) for a, b in zip(first.backbone.parameters(), other.backbone.parameters()))

@@ -207,6 +207,16 @@ def test_the_offline_stages_run_on_the_device_and_resume(simpl, caplog):
     assert all(torch.equal(v, state(again)[k]) for k, v in state(off).items())
 
 
+def test_the_offline_stages_are_their_seeds_whatever_drew_random_numbers_before(simpl, tmp_path):
+    """Another run directory on the same data, after other random draws: the same skills, encoder
+    and high-level networks (their initial weights once came from the global generator's state)."""
+    root, off = simpl
+    torch.rand(7)
+    again = run_simpl_offline("pointmaze", CFG, tmp_path, root / "data", workers=1, progress=False,
+                              suite_kwargs={"max_episode_steps": T}, spec=SPEC)
+    assert all(torch.equal(v, state(again)[k]) for k, v in state(off).items())
+
+
 def test_meta_lfo_fine_tunes_the_high_level_actor_and_critics_only_and_resumes(simpl, tmp_path):
     _, off = simpl
     frozen = state(off)

@@ -103,6 +103,7 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     key = baseline_key(spec, meta, train, seed)
     directory = Path(run_dir) / "checkpoints" / f"{spec.algorithm}-{key}"
     stats = training_stats(directory, dataset, train)
+    torch.manual_seed(seed)  # the initial weights are the seed's, whatever drew random numbers before
     agent = Agent(spec, suite.obs_dim, suite.act_dim, stats, device)
     buffer = transition_buffer(torch.cat([episode_transitions(dataset.episodes(t).to_tensordict()) for t in train]),
                                spec.batch_size)

@@ -298,6 +298,7 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
     stats = training_stats(directory, dataset, train)
     episodes = torch.cat([dataset.episodes(t).select("observation", "action", ("next", "reward")).to_tensordict()
                           for t in train])
+    torch.manual_seed(seed)  # the initial weights are the seed's, whatever drew random numbers before
     skills = set_observation_stats(SkillModel(suite.obs_dim, suite.act_dim, spec.horizon, spec.skill_dim,
                                               spec.hidden), stats).to(device)
     fit = _Adam(skills, spec.skill_lr)
@@ -321,6 +322,7 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
     skills.eval().requires_grad_(False)  # frozen from here on
 
     per_task = torch.stack([expert_transitions(skills, dataset.episodes(t).to_tensordict()) for t in train])
+    torch.manual_seed(seed)  # alike whether the skills were trained in this process or read back
     encoder = set_observation_stats(TaskEncoder(suite.obs_dim, spec.skill_dim, spec.task_dim, spec.hidden), stats)
     learner = HighLevelLearner(spec, suite.obs_dim, stats, spec.meta_lr, device, extra=(encoder,), prior=skills.prior)
     n_tasks, n = per_task.shape

@@ -11,6 +11,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Callable, Sequence
 
+import torch
 from torch import nn
 
 from torchrl_hdt.data.collect import collect
@@ -196,6 +197,7 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     splits = task_splits(suite, cfg.data.validation_tasks, n_train=cfg.data.offline_tasks)
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
     spec = get_model(cfg.model)
+    torch.manual_seed(seed)  # the initial weights are the seed's, whatever drew random numbers before
     backbone, hypernet = spec.build(suite.obs_dim, suite.act_dim)
     backbone.to(device)
     if hypernet is not None:
