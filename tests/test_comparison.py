@@ -210,3 +210,26 @@ def test_the_table_says_which_overrides_each_rows_settings_ran_with(tmp_path):
     assert "PDT: meta-lfo not recorded, meta-il not recorded" in write_comparison(
         merge_comparisons(merged, unrecorded), tmp_path / "old")
     assert "every row: none" in write_comparison(run({"BC": 0.5}, []), tmp_path / "none")
+
+
+def test_a_row_keeps_its_other_settings_only_from_the_same_offline_checkpoints():
+    """A meta-LfO run on retrained models replaces the row whole: its kept meta-IL results were
+    measured on other models; on the same checkpoints (or unrecorded ones) it joins them."""
+    def run(after, checkpoint, settings=("meta-il", "meta-lfo")):
+        part = comparison({"HDT": after}, "cpu")
+        for setting in ("meta-il", "meta-lfo"):
+            if setting not in settings:
+                part["results"]["HDT"][setting] = []
+        if checkpoint is not None:
+            part["meta"]["offline_seconds"] = {"HDT": {f"hypernet-{checkpoint}/hypernet": 30.0}}
+        return part
+
+    old = run(0.5, "a")
+    same = merge_comparisons(old, run(0.9, "a", settings=("meta-lfo",)))
+    assert same["results"]["HDT"]["meta-il"] == old["results"]["HDT"]["meta-il"] and same["rows"][0]["meta_il"] == 0.5
+    retrained = merge_comparisons(old, run(0.9, "b", settings=("meta-lfo",)))
+    assert retrained["results"]["HDT"]["meta-il"] == [] and retrained["rows"][0]["meta_il"] is None
+    assert retrained["rows"][0]["meta_lfo"] == 0.9 and retrained["meta"]["offline_seconds"]["HDT"] == {
+        "hypernet-b/hypernet": 30.0}
+    unrecorded = merge_comparisons(run(0.5, None), run(0.9, "b", settings=("meta-lfo",)))
+    assert unrecorded["rows"][0]["meta_il"] == 0.5  # a table stored before the record cannot tell: joined

@@ -50,25 +50,29 @@ def labels(comparison: dict) -> list[str]:
 
 def merge_comparisons(old: dict, new: dict) -> dict:
     """``new`` over ``old``: rows, results and per-method metadata replaced by label, the rest of
-    ``old`` kept (in its order, new labels after it)."""
+    ``old`` kept (in its order, new labels after it). A run of some settings (``--settings
+    meta-lfo``) keeps the old row's other settings only if both were measured on the same offline
+    checkpoints (the method's ``meta["offline_seconds"]`` keys, where both recorded them); else
+    the new row replaces the old one whole."""
     for key in IDENTITY:
         if old["meta"].get(key) != new["meta"].get(key):
             raise ValueError(f"cannot merge a comparison of {key}={old['meta'].get(key)!r} with one of "
                              f"{key}={new['meta'].get(key)!r}")
+    old_meta, new_meta = _per_method(old), _per_method(new)
     rows = {label: {**row, "label": label} for label, row in zip(labels(old), old["rows"])}
     results = dict(old["results"])
     joined = {}  # label: (the settings the new run measured, the old run's settings it kept)
     for label, row in zip(labels(new), new["rows"]):
-        # per setting: a run of some settings (--settings meta-lfo) keeps the others' results
+        checkpoints = [meta.get("offline_seconds", {}).get(row.get("method", label)) for meta in (old_meta, new_meta)]
+        joins = label in rows and (None in checkpoints or set(checkpoints[0]) == set(checkpoints[1]))
         ran = {k: v for k, v in new["results"][label].items() if v}
-        kept = [k for k, v in results.get(label, {}).items() if v and k not in ran] if label in rows else []
+        kept = [k for k, v in results[label].items() if v and k not in ran] if joins else []
         joined[label] = list(ran), kept
-        results[label] = {**results.get(label, {}), **ran} if label in rows else new["results"][label]
-        before = rows.get(label, {})  # a --settings meta-il run names no rule: the kept meta-LfO's stays
+        results[label] = {**results[label], **ran} if joins else new["results"][label]
+        before = rows.get(label, {}) if joins else {}  # a --settings meta-il run names no rule: the kept meta-LfO's stays
         rows[label] = {**summarize_row({k: [TaskResult(**r) for r in v] for k, v in results[label].items()},
                                        **{k: before.get(k) if row.get(k) is None else row.get(k) for k in ROW_LABELS}),
                        "label": label}
-    old_meta, new_meta = _per_method(old), _per_method(new)
     meta = {**old_meta, **new_meta}
     for key in PER_METHOD:
         meta[key] = {**old_meta.get(key, {}), **new_meta.get(key, {})}
