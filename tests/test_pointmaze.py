@@ -25,9 +25,9 @@ def _in_cell(xy, cell, slack=0.25 + 1e-5):
 
 def test_task_table(suite):
     train, test = suite.tasks_in("train"), suite.tasks_in("test")
-    assert len(train) == 50 and len(test) == 10 and len(suite.tasks) == 60
-    assert [t.task_id for t in suite.tasks] == list(range(60))
-    assert len({t.name for t in suite.tasks}) == 60
+    assert len(train) == 50 and len(test) == 10 and len(suite.tasks) == 70
+    assert [t.task_id for t in suite.tasks] == list(range(70))
+    assert len({t.name for t in suite.tasks}) == 70
     # a few pairs copied from the paper's appendix C.2
     expected = {0: ((3, 3), (1, 1)), 24: ((3, 3), (6, 6)), 25: ((4, 4), (1, 1)),
                 35: ((4, 4), (3, 3)), 49: ((4, 4), (6, 6)), 50: ((3, 2), (1, 1)),
@@ -36,6 +36,7 @@ def test_task_table(suite):
         task = suite.task(task_id)
         assert (task.params["start"], task.params["goal"]) == (start, goal)
         assert task.split == ("train" if task_id < 50 else "test")
+    assert [t.task_id for t in suite.tasks_in("new-starts")] == list(range(60, 70))
     assert suite.task("s3_3-g1_1").task_id == 0
     assert suite.task(59).name == "s5_4-g3_2"
     # every start and goal is a free cell of the medium maze
@@ -44,7 +45,26 @@ def test_task_table(suite):
             assert MEDIUM_MAZE[i][j] == 0
 
 
-@pytest.mark.parametrize("key", ["nope", 60, -1])
+def test_new_start_tasks_start_two_steps_from_the_training_starts_in_neither_split(suite):
+    """The held-out shift of the test tasks, one step further: the test tasks start next to a
+    training start cell, these two moves away, in cells no training or test task starts in."""
+    def cells(split):
+        return {t.params["start"] for t in suite.tasks_in(split)}
+
+    def neighbours(cell):
+        i, j = cell
+        return {(i + di, j + dj) for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)) if MEDIUM_MAZE[i + di][j + dj] == 0}
+
+    train, test, new = cells("train"), cells("test"), cells("new-starts")
+    assert test == set().union(*map(neighbours, train)) - train  # every free neighbour of a training start
+    assert new == set().union(*map(neighbours, test)) - train - test and len(new) == 5
+    assert len(suite.tasks_in("new-starts")) == 10 and all(t.params["start"] != t.params["goal"]
+                                                          for t in suite.tasks_in("new-starts"))
+    with pytest.raises(ValueError, match="split must be one of train, test, new-starts"):
+        suite.tasks_in("validation")
+
+
+@pytest.mark.parametrize("key", ["nope", 70, -1])
 def test_unknown_task_raises(suite, key):
     with pytest.raises(ValueError, match="unknown task"):
         suite.make_env(key)
@@ -158,7 +178,7 @@ def test_expert_batched_matches_unbatched():
     assert (batched.abs() <= 1).all()
 
 
-@pytest.mark.parametrize("task_id", [0, 24, 41, 52, 59])
+@pytest.mark.parametrize("task_id", [0, 24, 41, 52, 59, *range(60, 70)])
 def test_expert_succeeds(suite, task_id):
     env = suite.make_env(task_id, seed=task_id)
     td = env.rollout(suite.max_episode_steps, suite.make_expert(task_id))

@@ -7,13 +7,13 @@ from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.protocol import STAGES, episode_seeds, evenly_spaced, settings_key, task_splits, validation_size
 
 
-@pytest.mark.parametrize("suite_name, sizes", [("pointmaze", (40, 10, 10)), ("metaworld-ml45", (36, 9, 5))])
+@pytest.mark.parametrize("suite_name, sizes", [("pointmaze", (40, 10, 10, 10)), ("metaworld-ml45", (36, 9, 5, 0))])
 def test_splits_are_disjoint_and_deterministic(suite_name, sizes):
     suite = get_suite(suite_name)
     splits = task_splits(suite)
-    assert tuple(len(splits[k]) for k in ("train", "validation", "test")) == sizes
-    names = [{t.name for t in splits[k]} for k in ("train", "validation", "test")]
-    assert not (names[0] & names[1]) and not (names[0] & names[2]) and not (names[1] & names[2])
+    assert tuple(len(splits[k]) for k in ("train", "validation", "test", "new-starts")) == sizes
+    names = [{t.name for t in splits[k]} for k in ("train", "validation", "test", "new-starts")]
+    assert all(not (a & b) for i, a in enumerate(names) for b in names[i + 1:])
     assert names[1] <= {t.name for t in suite.tasks_in("train")}  # carved from the training tasks
     assert task_splits(suite) == splits and task_splits(suite, seed=1) != splits
     assert len(task_splits(suite, 0)["validation"]) == 0
@@ -70,7 +70,7 @@ def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch):
     splits = task_splits(suite)
     off = pipeline.run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", workers=1, progress=False,
                                suite_kwargs={"max_episode_steps": 20})
-    validation = {t.name for t in splits["validation"]}
+    validation = {t.name for t in splits["validation"] + splits["new-starts"]}
     assert len(seen) == 2 and all(s == {t.name for t in splits["train"]} for s in seen)
     assert all(not (s & validation) for s in seen)
     assert off.splits["validation"] == splits["validation"]

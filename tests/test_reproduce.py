@@ -50,11 +50,12 @@ def test_every_method_and_rule_gets_a_row(run):
     assert measured_seconds(result)["total"] > measured_seconds(result)["offline"] > 0
     for figure in ("lfo_success_vs_episodes.png", "lfo_per_task.png", "il_success_vs_updates.png", "tsne_adapters.png"):
         assert (out / figure).stat().st_size > 5_000, figure
-    assert result["meta"]["tsne"]["tasks"] == 60
+    assert result["meta"]["tsne"]["tasks"] == 70  # every task with a demo, the new-starts ones too
     probe = result["meta"]["goal_probe"]  # how well the adapters and the demo's end give held-out goals
     assert set(probe) == {"generated adapters", "demo's last observation"}
     for errors in probe.values():
-        assert {"train_loo", "validation", "test"} <= set(errors) and all(errors[g] >= 0 for g in ("train_loo", "test"))
+        assert {"train_loo", "validation", "test", "new-starts"} <= set(errors)
+        assert all(errors[g] >= 0 for g in ("train_loo", "test", "new-starts"))
     table = (out / "table.md").read_text()
     assert "| HDT | reward |" in table and "Test meta-LfO" in table and "Validation" not in table
     assert "Goal probe" in table and "| generated adapters |" in table
@@ -140,7 +141,8 @@ def test_explore_rolls_out_each_exploration_with_the_trained_models(run):
     (["--suite", "nope"], "unknown suite"), (["--tasks", "s3_3-g1_1"], "are not test tasks"),
     (["--seeds", "0", "0"], "repeats"), (["lfo.train_on=best"], "lfo.train_on must be one of"), (["lfo.nope=1"], "lfo.nope"),
     (["lfo.lr=fast"], "lfo.lr takes a float"), (["--explore", "greedy", "uniform:2"], "lfo.eps"),
-    (["--explore", "uniform:0.2"], "list greedy"), (["--explore", "greedy", "--methods", "bc"], "DT-based")])
+    (["--explore", "uniform:0.2"], "list greedy"), (["--explore", "greedy", "--methods", "bc"], "DT-based"),
+    (["--suite", "metaworld-ml45", "--split", "new-starts"], "has no new-starts tasks")])
 def test_bad_options_fail_at_once(tmp_path, extra, message):
     proc = reproduce(tmp_path, *extra)
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]

@@ -82,7 +82,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives.value.functional import reward2go
 
-from torchrl_hdt.envs.suite import Task
+from torchrl_hdt.envs.suite import TASK_SPLITS, Task
 from torchrl_hdt.io import atomic_path, read_json, write_json
 
 __all__ = ["EPISODE_KEYS", "OBS_SCALE_MIN", "PARTS", "ExpertDataset", "episode_layout", "return_to_go",
@@ -296,10 +296,10 @@ class ExpertDataset:
         return collect_command(self.meta, self.root)
 
     def tasks(self, split: str | None = None) -> list[Task]:
-        """The dataset's tasks, by ``task_id``; only those of ``split`` (``"train"``/``"test"``) if
-        given."""
-        if split not in (None, "train", "test"):
-            raise ValueError(f"split must be 'train', 'test' or None, got {split!r}")
+        """The dataset's tasks, by ``task_id``; only those of ``split`` (one of
+        :data:`~torchrl_hdt.envs.suite.TASK_SPLITS`) if given."""
+        if split is not None and split not in TASK_SPLITS:
+            raise ValueError(f"split must be one of {', '.join(TASK_SPLITS)} or None, got {split!r}")
         return [t for t in self._tasks.values() if split is None or t.split == split]
 
     def task(self, key: int | str | Task) -> Task:

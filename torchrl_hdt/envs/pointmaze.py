@@ -39,7 +39,7 @@ from torchrl.envs import TransformedEnv
 from torchrl_hdt.envs.suite import Suite, Task, free_render_contexts, register_suite, wrap_gym
 
 __all__ = ["PointMazeSuite", "PointMazeExpert", "PointMazeTaskWrapper", "cell_to_xy", "TRAIN_TASKS",
-           "TEST_TASKS"]
+           "TEST_TASKS", "NEW_START_TASKS"]
 
 gym.register_envs(gymnasium_robotics)
 
@@ -60,6 +60,15 @@ TRAIN_TASKS: tuple[tuple[tuple[int, int], tuple[int, int]], ...] = (
 TEST_TASKS: tuple[tuple[tuple[int, int], tuple[int, int]], ...] = (
     ((3, 2), (1, 1)), ((3, 2), (4, 4)), ((3, 2), (2, 5)), ((3, 4), (4, 6)), ((3, 4), (1, 6)),
     ((3, 4), (2, 2)), ((4, 5), (6, 5)), ((4, 5), (3, 2)), ((4, 5), (5, 3)), ((5, 4), (3, 2)),
+)
+#: not the paper's, task ids 60-69 (split ``"new-starts"``): every training task starts in (3, 3)
+#: or (4, 4) and every test task in a cell next to those, so the validation tasks carved from the
+#: training split cannot show how a method does from a start cell it never trained from. These
+#: start in the five cells two steps from the training starts (in neither split), two goals each,
+#: and are never trained on: the validation split for that shift.
+NEW_START_TASKS: tuple[tuple[tuple[int, int], tuple[int, int]], ...] = (
+    ((2, 2), (4, 4)), ((2, 2), (6, 5)), ((4, 2), (1, 5)), ((4, 2), (3, 4)), ((2, 4), (1, 1)),
+    ((2, 4), (6, 2)), ((4, 6), (2, 1)), ((4, 6), (5, 3)), ((5, 3), (1, 6)), ((5, 3), (2, 2)),
 )
 
 
@@ -203,9 +212,11 @@ class PointMazeExpert(TensorDictModuleBase):
 
 
 class PointMazeSuite(Suite):
-    """The paper's PointMaze benchmark (appendix C.2): 50 training and 10 test tasks.
+    """The paper's PointMaze benchmark (appendix C.2): 50 training and 10 test tasks, and 10
+    held-out tasks from new start cells (:data:`NEW_START_TASKS`).
 
-    Task ids 0-49 are the training tasks, 50-59 the test tasks, in the paper's order; names read
+    Task ids 0-49 are the training tasks, 50-59 the test tasks, in the paper's order, 60-69 the
+    ``"new-starts"`` ones; names read
     ``"s{start}-g{goal}"`` (e.g. ``"s3_3-g1_1"``) and ``Task.params`` is
     ``{"start": (row, column), "goal": (row, column)}``.
 
@@ -242,7 +253,8 @@ class PointMazeSuite(Suite):
         self._tasks = [
             Task(task_id, f"s{s[0]}_{s[1]}-g{g[0]}_{g[1]}", split, {"start": s, "goal": g})
             for task_id, ((s, g), split) in enumerate(
-                [(t, "train") for t in TRAIN_TASKS] + [(t, "test") for t in TEST_TASKS])
+                [(t, "train") for t in TRAIN_TASKS] + [(t, "test") for t in TEST_TASKS]
+                + [(t, "new-starts") for t in NEW_START_TASKS])
         ]
 
     @property

@@ -37,8 +37,13 @@ import torch
 from torchrl.data import Categorical
 from torchrl.envs import GymWrapper, StepCounter, TransformedEnv, default_info_dict_reader
 
-__all__ = ["Task", "Suite", "register_suite", "get_suite", "available_suites", "wrap_gym",
+__all__ = ["Task", "Suite", "TASK_SPLITS", "register_suite", "get_suite", "available_suites", "wrap_gym",
            "seed_episodes", "free_render_contexts"]
+
+#: the splits of a suite's task table: training tasks (the only ones with training episodes), the
+#: paper's test tasks, and held-out tasks of another kind of shift (PointMaze's start cells in
+#: neither split; empty elsewhere), a validation split for what the carved one cannot show
+TASK_SPLITS = ("train", "test", "new-starts")
 
 
 @dataclass(frozen=True)
@@ -46,9 +51,10 @@ class Task:
     """One entry of a suite's task table.
 
     Args:
-        task_id: index into the suite's task table (train tasks first, then test tasks).
+        task_id: index into the suite's task table (train tasks first, then test tasks, then
+            any ``"new-starts"`` ones).
         name: unique, human-readable name (e.g. ``"bin-picking-v3"`` or ``"s3_3-g1_1"``).
-        split: ``"train"`` or ``"test"``.
+        split: one of :data:`TASK_SPLITS`.
         params: suite-specific description (Meta-World env name, PointMaze start/goal cells, ...).
     """
 
@@ -76,9 +82,10 @@ class Suite(abc.ABC):
         """All tasks, train tasks first; ``tasks[i].task_id == i``."""
 
     def tasks_in(self, split: str) -> list[Task]:
-        """The tasks of one split (``"train"`` or ``"test"``)."""
-        if split not in ("train", "test"):
-            raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+        """The tasks of one split: ``"train"``, ``"test"`` or ``"new-starts"`` (PointMaze's held-out
+        tasks from start cells in neither of the paper's splits; none elsewhere)."""
+        if split not in TASK_SPLITS:
+            raise ValueError(f"split must be one of {', '.join(TASK_SPLITS)}, got {split!r}")
         return [t for t in self.tasks if t.split == split]
 
     def task(self, key: int | str | Task) -> Task:

@@ -179,7 +179,8 @@ def plot_tsne(weights: dict[str, torch.Tensor], splits: dict[str, str], path: st
     perplexity = float(min(30, max(2, len(names) - 1) / 3))
     embedded = TSNE(2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(x)
     plt, fig, ax = _figure((6.5, 5.5))
-    for split, colour in (("train", "tab:blue"), ("validation", "tab:orange"), ("test", "tab:red")):
+    for split, colour in (("train", "tab:blue"), ("validation", "tab:orange"), ("test", "tab:red"),
+                          ("new-starts", "tab:green")):
         idx = [i for i, n in enumerate(names) if splits.get(n) == split]
         if idx:
             ax.scatter(embedded[idx, 0], embedded[idx, 1], c=colour, label=f"{split} ({len(idx)})", s=28)

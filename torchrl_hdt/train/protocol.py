@@ -4,7 +4,9 @@ which settings name a trained model.
 * :func:`task_splits`: three kinds of tasks. **train** (pre-training and hypernetwork training),
   **validation** (carved from the suite's training tasks, held out of both offline stages: the
   only place adaptation settings are chosen) and **test** (the paper's unseen tasks, run once with
-  the chosen settings).
+  the chosen settings); and, where a suite has them, **new-starts** (PointMaze's held-out tasks
+  from start cells in neither of the paper's splits: a second validation split, for the shift in
+  start cells the carved one cannot show).
 * :func:`episode_seeds`: every episode's env seed is a pure function of (run seed, task, stage,
   iteration, env index), so no two episodes of a run share a seed and evaluation episodes never
   start where an online (training) episode did.
@@ -25,7 +27,7 @@ from torchrl_hdt.envs.suite import Suite, Task
 
 __all__ = ["SPLITS", "task_splits", "validation_size", "evenly_spaced", "episode_seeds", "settings_key", "STAGES"]
 
-SPLITS = ("train", "validation", "test")
+SPLITS = ("train", "validation", "test", "new-starts")
 #: the stages whose episodes get seeds (their index enters every seed: new ones go at the end)
 STAGES = ("eval-before", "online", "eval-after", "eval-train", "eval-curve", "explore")
 
@@ -56,8 +58,9 @@ def evenly_spaced(items: list, n: int) -> list:
 
 def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0,
                 n_train: int = 0) -> dict[str, list[Task]]:
-    """``{"train": [...], "validation": [...], "test": [...]}``: the validation tasks are drawn
-    (seeded, without replacement) from the suite's training tasks and removed from "train".
+    """``{"train": [...], "validation": [...], "test": [...], "new-starts": [...]}``: the
+    validation tasks are drawn (seeded, without replacement) from the suite's training tasks and
+    removed from "train"; "new-starts" are the suite's own (none but PointMaze's).
 
     Args:
         suite: the task suite.
@@ -72,7 +75,7 @@ def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0,
         >>> from torchrl_hdt.envs.suite import get_suite
         >>> splits = task_splits(get_suite("pointmaze"))
         >>> {k: len(v) for k, v in splits.items()}
-        {'train': 40, 'validation': 10, 'test': 10}
+        {'train': 40, 'validation': 10, 'test': 10, 'new-starts': 10}
         >>> set(splits["train"]).isdisjoint(splits["validation"])
         True
     """
@@ -84,7 +87,8 @@ def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0,
     if n_train < 0:
         raise ValueError(f"n_train must be >= 0 (0: every training task), got {n_train}")
     return {"train": evenly_spaced([t for i, t in enumerate(train) if i not in held], n_train),
-            "validation": [t for i, t in enumerate(train) if i in held], "test": test}
+            "validation": [t for i, t in enumerate(train) if i in held], "test": test,
+            "new-starts": suite.tasks_in("new-starts")}
 
 
 def episode_seeds(seed: int, task_id: int, stage: str, iteration: int, n_envs: int) -> list[int]:
