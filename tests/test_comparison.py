@@ -11,17 +11,19 @@ from torchrl_hdt.train.tables import summarize_row
 META = dict(suite="pointmaze", observation="goal-hidden", scale="small", split="test")
 
 
-def comparison(methods: dict[str, float], machine: str, tasks=("t1", "t2"), seeds=(0, 1)) -> dict:
-    """One run's comparison: per method label, every (task, seed) meta-LfO result succeeds at ``after``."""
+def comparison(methods: dict[str, float], machine: str, tasks=("t1", "t2"), seeds=(0, 1),
+               settings=("meta-il", "meta-lfo")) -> dict:
+    """One run's comparison: per method label, every (task, seed) meta-LfO result succeeds at
+    ``after``; a setting not in ``settings`` did not run (no results)."""
     rows, results = [], {}
     for label, after in methods.items():
         lfo = [TaskResult(t, s, "meta-lfo", 0.1, after, first_success=3, curve=[(10, 0.2), (20, after)], wall_s=2.0)
                for t in tasks for s in seeds]
         il = [TaskResult(t, s, "meta-il", 0.1, after, curve=[(0, 0.1), (5, 0.3), (50, after)], wall_s=1.0)
               for t in tasks for s in seeds]
-        rows.append({**summarize_row({"meta-lfo": lfo, "meta-il": il}, method=label, rule="reward", **META),
-                     "label": label})
-        results[label] = {"meta-lfo": [r.to_dict() for r in lfo], "meta-il": [r.to_dict() for r in il]}
+        ran = {k: v if k in settings else [] for k, v in (("meta-lfo", lfo), ("meta-il", il))}
+        rows.append({**summarize_row(ran, method=label, rule="reward", **META), "label": label})
+        results[label] = {k: [r.to_dict() for r in v] for k, v in ran.items()}
     meta = dict(META, tasks=list(tasks), machines={m: machine for m in methods}, wall_time_s={m: 1.0 for m in methods},
                 train_tasks_evaluated={m: [] for m in methods}, tsne=None)
     return {"meta": meta, "rows": rows, "results": results}
@@ -191,11 +193,7 @@ def test_the_goal_probe_is_tabled_and_kept_by_a_run_without_one(tmp_path):
 def test_the_table_says_which_overrides_each_rows_settings_ran_with(tmp_path):
     """Rows measured with other settings are named, a joined row keeping its kept setting's."""
     def run(methods, overrides, settings=("meta-il", "meta-lfo")):
-        part = comparison(methods, "cpu")
-        for label in methods:
-            for setting in ("meta-il", "meta-lfo"):
-                if setting not in settings:
-                    part["results"][label][setting] = []  # the setting did not run
+        part = comparison(methods, "cpu", settings=settings)
         part["meta"][SETTINGS] = {label: {s: list(overrides) for s in settings} for label in methods}
         return part
 
@@ -216,10 +214,7 @@ def test_a_row_keeps_its_other_settings_only_from_the_same_offline_checkpoints()
     """A meta-LfO run on retrained models replaces the row whole: its kept meta-IL results were
     measured on other models; on the same checkpoints (or unrecorded ones) it joins them."""
     def run(after, checkpoint, settings=("meta-il", "meta-lfo")):
-        part = comparison({"HDT": after}, "cpu")
-        for setting in ("meta-il", "meta-lfo"):
-            if setting not in settings:
-                part["results"]["HDT"][setting] = []
+        part = comparison({"HDT": after}, "cpu", settings=settings)
         if checkpoint is not None:
             part["meta"]["offline_seconds"] = {"HDT": {f"hypernet-{checkpoint}/hypernet": 30.0}}
         return part

@@ -99,8 +99,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--settings", nargs="+", default=["meta-il", "meta-lfo"], help="meta-il and/or meta-lfo")
     p.add_argument("--rules", nargs="+", default=["reward"], help=f"meta-LfO rules: {', '.join(LFO_RULES)}")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="adaptation seeds (default: 0 1 2)")
-    p.add_argument("--split", default="test", choices=SPLITS[1:], help="the tasks reported (default: test; new-starts: PointMaze's held-out tasks from start cells in "
-                        "neither split, a validation split for that shift)")
+    p.add_argument("--split", default="test", choices=SPLITS[1:],
+                   help="the tasks reported (default: test; new-starts: PointMaze's held-out tasks from start "
+                        "cells in neither split, a validation split for that shift)")
     p.add_argument("--tasks", default="", help="comma-separated subset of the split's tasks")
     p.add_argument("--train-tasks", type=int, default=10, help="training tasks evaluated for the Train column")
     p.add_argument("--il-curve", nargs="*", type=int, default=[], help="meta-IL update counts evaluated too")
