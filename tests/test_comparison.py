@@ -228,3 +228,21 @@ def test_a_row_keeps_its_other_settings_only_from_the_same_offline_checkpoints()
         "hypernet-b/hypernet": 30.0}
     unrecorded = merge_comparisons(run(0.5, None), run(0.9, "b", settings=("meta-lfo",)))
     assert unrecorded["rows"][0]["meta_il"] == 0.5  # a table stored before the record cannot tell: joined
+
+
+def test_rows_pooling_offline_models_spread_over_the_models_and_keep_it_through_merges(tmp_path):
+    """Two models whose adaptation seeds disagree alike: the spread over models is 0, over seeds 0.5."""
+    il = [TaskResult("t1", s, "meta-il", 0.0, 1.0 - s, offline_seed=m) for m in (0, 1) for s in (0, 1)]
+    row = summarize_row({"meta-il": il}, method="HDT", **META)
+    assert (row["meta_il"], row["meta_il_std"], row["seeds"], row["offline_seeds"]) == (0.5, 0.0, [0, 1], [0, 1])
+    one_model = summarize_row({"meta-il": il[:2]}, method="HDT", **META)
+    assert one_model["meta_il_std"] == 0.5 and one_model["offline_seeds"] == [0]
+    stored = {"meta": dict(META, machines={"HDT": "cpu"}), "rows": [{**row, "label": "HDT"}],
+              "results": {"HDT": {"meta-il": [r.to_dict() for r in il]}}}
+    merged = merge_comparisons(comparison({"DT": 0.6}, "cpu"), stored)  # rows are recomputed from the results
+    hdt = next(r for r in merged["rows"] if r["method"] == "HDT")
+    assert hdt["meta_il_std"] == 0.0 and hdt["offline_seeds"] == [0, 1]
+    line = next(x for x in write_comparison(merged, tmp_path).splitlines() if x.startswith("| HDT |"))
+    assert "| 0, 1 x offline 0, 1 (± over models) |" in line
+    old = [{k: v for k, v in r.to_dict().items() if k != "offline_seed"} for r in il[:2]]  # stored before the field
+    assert summarize_row({"meta-il": [TaskResult(**r) for r in old]})["offline_seeds"] == [0]

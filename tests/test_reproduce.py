@@ -139,7 +139,8 @@ def test_explore_rolls_out_each_exploration_with_the_trained_models(run):
 @pytest.mark.parametrize("extra, message", [
     (["--methods", "hdt", "sac"], "unknown method 'sac'"), (["--rules", "best"], "unknown meta-LfO rule"),
     (["--suite", "nope"], "unknown suite"), (["--tasks", "s3_3-g1_1"], "are not test tasks"),
-    (["--seeds", "0", "0"], "repeats"), (["lfo.train_on=best"], "lfo.train_on must be one of"), (["lfo.nope=1"], "lfo.nope"),
+    (["--seeds", "0", "0"], "repeats"), (["--offline-seeds", "1", "1"], "repeats"),
+    (["--offline-seeds", "-1"], "must be >= 0"), (["--explore", "greedy", "--offline-seeds", "0", "1"], "offline seed 0"), (["lfo.train_on=best"], "lfo.train_on must be one of"), (["lfo.nope=1"], "lfo.nope"),
     (["lfo.lr=fast"], "lfo.lr takes a float"), (["--explore", "greedy", "uniform:2"], "lfo.eps"),
     (["--explore", "uniform:0.2"], "list greedy"), (["--explore", "greedy", "--methods", "bc"], "DT-based"),
     (["--suite", "metaworld-ml45", "--split", "new-starts"], "has no new-starts tasks")])
@@ -166,3 +167,26 @@ def test_the_ml45_cpu_scale_plans_its_own_run_directory(tmp_path):
     assert p.base.offline.pretrain_iterations == 400 and p.base.model == "hdt-small"
     assert p.root.name == "metaworld-ml45-goal-hidden-ml45-cpu" and len(p.tasks) == 5
     assert not any(tmp_path.iterdir())  # planning writes nothing
+
+
+def test_offline_seeds_draw_data_and_models_anew_and_pool_them_into_one_row(tmp_path):
+    extra = ["--methods", "hdt-rand", "--settings", "meta-il", "--offline-seeds", "0", "1"]
+    first = reproduce(tmp_path, *extra)
+    assert first.returncode == 0, first.stderr[-3000:]
+    root = tmp_path / "pointmaze-goal-observable-tiny"
+    assert (root / "data" / "meta.json").is_file() and (root / "data-seed1" / "meta.json").is_file()
+    data = [json.loads((root / d / "meta.json").read_text())["seed"] for d in ("data", "data-seed1")]
+    assert data == [0, 1]
+    result = json.loads((root / "results-test" / "results.json").read_text())
+    (row,) = result["rows"]
+    assert row["offline_seeds"] == [0, 1] and row["seeds"] == [0, 1]
+    il = result["results"]["HDT-Rand"]["meta-il"]
+    assert sorted((r["offline_seed"], r["seed"]) for r in il) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    by_model = [[r["after"] for r in il if r["offline_seed"] == m] for m in (0, 1)]
+    means = [sum(v) / len(v) for v in by_model]
+    assert row["meta_il_std"] == pytest.approx(abs(means[0] - means[1]) / 2, abs=1e-4)  # over the models
+    assert len([k for k in result["meta"]["offline_seconds"]["HDT-Rand"] if k.startswith("pretrain-")]) == 2
+    assert "x offline 0, 1 (± over models)" in (root / "results-test" / "table.md").read_text()
+    again = reproduce(tmp_path, *extra)  # both models and all four results read back
+    assert again.returncode == 0 and "iterations in" not in again.stderr
+    assert json.loads((root / "results-test" / "results.json").read_text())["rows"] == result["rows"]

@@ -19,8 +19,11 @@ exploration takes one batch of episodes per task from the greedy policy's
 
 The protocol (:mod:`torchrl_hdt.train.protocol`): the validation split is carved from the training
 tasks and held out of both offline stages; tune adaptation settings with ``--split validation``
-and report ``--split test`` once with the chosen ones. Every episode has its own seed. Everything
-resumes: run the same command again after an interruption.
+and report ``--split test`` once with the chosen ones. Every episode has its own seed. One offline
+model per method is one draw: ``--offline-seeds 0 1 2`` collects the expert data and trains every
+method's models once per seed (``<root>/data-seed<seed>`` beside seed 0's ``<root>/data``) and pools
+them into one row per method whose ± is the spread over the models, the one a difference between
+methods has to exceed. Everything resumes: run the same command again after an interruption.
 
 Pipeline settings are Hydra overrides after the flags (``lfo.lr=1e-4 eval.episodes=20``: the
 groups and fields of :class:`~torchrl_hdt.train.config.PipelineConfig`, checked before any work),
@@ -40,11 +43,13 @@ machine it was measured on).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import re
 import sys
 import time
+from collections import defaultdict
 from pathlib import Path
 from typing import NamedTuple
 
@@ -99,6 +104,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--settings", nargs="+", default=["meta-il", "meta-lfo"], help="meta-il and/or meta-lfo")
     p.add_argument("--rules", nargs="+", default=["reward"], help=f"meta-LfO rules: {', '.join(LFO_RULES)}")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="adaptation seeds (default: 0 1 2)")
+    p.add_argument("--offline-seeds", nargs="+", type=int, default=[0], metavar="SEED",
+                   help="seeds of the expert data and offline models: each draws both anew, rows pool them and "
+                        "their ± is over the models (default: 0)")
     p.add_argument("--split", default="test", choices=SPLITS[1:],
                    help="the tasks reported (default: test; new-starts: PointMaze's held-out tasks from start "
                         "cells in neither split, a validation split for that shift)")
@@ -149,11 +157,13 @@ def _validate(args) -> None:
         if s not in ("meta-il", "meta-lfo"):
             raise ValueError(f"unknown setting {s!r}; use meta-il and/or meta-lfo")
     for name, values in (("--methods", args.methods), ("--rules", args.rules), ("--settings", args.settings),
-                         ("--seeds", args.seeds)):
+                         ("--seeds", args.seeds), ("--offline-seeds", args.offline_seeds)):
         if len(set(values)) != len(values):
             raise ValueError(f"{name} repeats a value: {values}")
-    if any(s < 0 for s in args.seeds):
-        raise ValueError(f"--seeds must be >= 0, got {args.seeds}")
+    if any(s < 0 for s in [*args.seeds, *args.offline_seeds]):
+        raise ValueError(f"--seeds and --offline-seeds must be >= 0, got {args.seeds} and {args.offline_seeds}")
+    if args.explore and args.offline_seeds != [0]:
+        raise ValueError("--explore rolls out the offline seed 0's models only")
     if args.train_tasks < 0 or args.episode_steps < 0 or args.threads < 1 or args.workers < 1:
         raise ValueError("--train-tasks and --episode-steps must be >= 0, --threads and --workers >= 1")
     for name in args.explore:
@@ -207,13 +217,15 @@ def reproduce(args) -> dict:
         return _explore(args, p) if args.explore else _compare(args, p)
 
 
-def _offline(method, args, p: Plan, cfg: PipelineConfig, logger, progress: bool):
-    """A method's offline models (trained, resumed or read back)."""
+def _offline(method, args, p: Plan, cfg: PipelineConfig, logger, progress: bool, seed: int = 0):
+    """A method's offline models (trained, resumed or read back) of one offline seed: its expert
+    data (``<root>/data``, ``<root>/data-seed<seed>`` for the others) and its models' training."""
+    data = p.root / ("data" if seed == 0 else f"data-seed{seed}")
     if method.kind in ("baseline", "simpl"):
         fit = run_baseline_offline if method.kind == "baseline" else run_simpl_offline
-        return fit(args.suite, cfg, p.root, p.root / "data", args.workers, 0, logger, progress=progress,
+        return fit(args.suite, cfg, p.root, data, args.workers, seed, logger, progress=progress,
                    suite_kwargs=p.suite_kwargs)
-    return run_offline(args.suite, cfg, p.root, p.root / "data", args.workers, 0, logger,
+    return run_offline(args.suite, cfg, p.root, data, args.workers, seed, logger,
                        train_hypernet=method.init == "hypernet", progress=progress, suite_kwargs=p.suite_kwargs)
 
 
@@ -267,45 +279,50 @@ def _compare(args, p: Plan) -> dict:
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
         cfg = base.replace(model=method.model(args.scale), **method.settings)
-        off = _offline(method, args, p, cfg, logger, progress)
-        # the Train column: greedy success on tasks this method's offline stages trained on
-        train_eval = [t.name for t in evenly_spaced(off.splits["train"], args.train_tasks)] if args.train_tasks else []
-        adapt_root = root / "adapt"
-
-        def run(setting, task_names, seeds, c=cfg, **kw):
-            return run_adaptation(off, c, setting, task_names, seeds,
-                                  adaptation_dir(adapt_root, off, c, setting, method.init), init=method.init,
-                                  logger=logger, progress=progress,
-                                  videos=0 if method.kind in ("baseline", "simpl") else c.log.videos, **kw)
-
-        shared = {"no-ft-train": run("no-ft", train_eval, args.seeds[:1]) if train_eval else []}
-        if "meta-il" in args.settings and "meta-il" in method.adapts:
-            shared["meta-il"] = run("meta-il", tasks, args.seeds, il_curve=args.il_curve)
-        finetuned, percent = _finetuned(off, suite)
-        labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
-                      split=args.split, finetuned=finetuned, finetuned_percent=round(percent, 3))
         rules = args.rules if "meta-lfo" in args.settings and "meta-lfo" in method.adapts else [None]
         if not method.selects_episodes:  # its online RL reads no rule but the first one's greedy episodes
             rules = rules[:1]
+        results = {rule: defaultdict(list) for rule in rules}  # every offline seed's, pooled
+        offline_seconds[method.label] = {}
+        for offline_seed in args.offline_seeds:
+            off = _offline(method, args, p, cfg, logger, progress, offline_seed)
+            # the Train column: greedy success on tasks this method's offline stages trained on
+            train_eval = [t.name for t in evenly_spaced(off.splits["train"], args.train_tasks)] if args.train_tasks else []
+
+            def run(setting, task_names, seeds, c=cfg, **kw):
+                measured = run_adaptation(off, c, setting, task_names, seeds,
+                                          adaptation_dir(root / "adapt", off, c, setting, method.init),
+                                          init=method.init, logger=logger, progress=progress,
+                                          videos=0 if method.kind in ("baseline", "simpl") else c.log.videos, **kw)
+                return [dataclasses.replace(r, offline_seed=offline_seed) for r in measured]
+
+            shared = {"no-ft-train": run("no-ft", train_eval, args.seeds[:1]) if train_eval else []}
+            if "meta-il" in args.settings and "meta-il" in method.adapts:
+                shared["meta-il"] = run("meta-il", tasks, args.seeds, il_curve=args.il_curve)
+            for rule in rules:
+                lfo = {} if rule is None else {"meta-lfo": run("meta-lfo", tasks, args.seeds, c=cfg.replace(
+                    lfo=rule_settings(rule, cfg.lfo.episodes_per_iteration)))}
+                for setting, measured in {**shared, **lfo}.items():
+                    results[rule][setting] += measured
+            if tsne is None and method.name == "hdt" and off.hypernet is not None and method.init == "hypernet" \
+                    and is_main():  # the first offline seed's adapters
+                demos = {t.name: demo_without_actions(off.dataset.demos(t.name)[0]) for t in suite.tasks}
+                adapters = generated_adapters(off.hypernet, demos)
+                tsne_figure, tsne = plot_tsne(adapters, split_of, out / "tsne_adapters.png", f"generated adapters, {name}")
+                probe = _goal_probes(suite, off.splits, {"generated adapters": adapters,
+                                                         "demo's last observation": {n: d["observation"][-1]
+                                                                                     for n, d in demos.items()}})
+            train_evaluated[method.label] = train_eval
+            offline_seconds[method.label].update({k: v if v is None else round(v, 1) for k, v in off.seconds.items()})
+        finetuned, percent = _finetuned(off, suite)
+        labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
+                      split=args.split, finetuned=finetuned, finetuned_percent=round(percent, 3))
         for rule in rules:
-            results = dict(shared)
-            if rule is not None:
-                results["meta-lfo"] = run("meta-lfo", tasks, args.seeds, c=cfg.replace(lfo=rule_settings(rule, cfg.lfo.episodes_per_iteration)))
             label = method.label + (f" [{rule}]" if rule and len(rules) > 1 else "")
             shown = rule if rule is None or method.selects_episodes else ONLINE_RL_RULE
-            rows.append({**summarize_row(results, rule=shown, **labels), "label": label})
-            raw[label] = {k: [r.to_dict() for r in v] for k, v in results.items()}
-        if tsne is None and method.name == "hdt" and off.hypernet is not None and method.init == "hypernet" \
-                and is_main():
-            demos = {t.name: demo_without_actions(off.dataset.demos(t.name)[0]) for t in suite.tasks}
-            adapters = generated_adapters(off.hypernet, demos)
-            tsne_figure, tsne = plot_tsne(adapters, split_of, out / "tsne_adapters.png", f"generated adapters, {name}")
-            probe = _goal_probes(suite, off.splits, {"generated adapters": adapters,
-                                                     "demo's last observation": {n: d["observation"][-1]
-                                                                                 for n, d in demos.items()}})
-        train_evaluated[method.label] = train_eval
+            rows.append({**summarize_row(results[rule], rule=shown, **labels), "label": label})
+            raw[label] = {k: [r.to_dict() for r in v] for k, v in results[rule].items()}
         timing[method.label] = round(time.perf_counter() - tic, 1)
-        offline_seconds[method.label] = {k: v if v is None else round(v, 1) for k, v in off.seconds.items()}
 
     if not is_main():  # under torchrun: rank 0 writes the tables and figures
         return {"rows": rows}

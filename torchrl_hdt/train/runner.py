@@ -71,7 +71,9 @@ class TaskResult:
     episodes; meta-IL: greedy, at the ``il_curve`` update counts);
     ``online``: meta-LfO's iterations, each ``{"episodes", "return", ...}`` with what the method
     logs of :data:`ONLINE_KEYS` (the greedy episodes' mean return, how many stored episodes
-    trained, updates, loss): where a person sees whether the updates help or hurt.
+    trained, updates, loss): where a person sees whether the updates help or hurt;
+    ``offline_seed``: the seed of the expert data and offline models it adapted (the
+    reproduction's ``--offline-seeds``; :func:`run_adaptation` leaves it 0).
     """
 
     task: str
@@ -85,6 +87,7 @@ class TaskResult:
     curve: list = field(default_factory=list)
     wall_s: float = 0.0
     online: list = field(default_factory=list)
+    offline_seed: int = 0
 
     @property
     def gain(self) -> float:

@@ -3,7 +3,10 @@ Markdown.
 
 A row is one (suite, observation, scale, method, meta-LfO rule): ``train`` (the pre-trained model
 on training tasks, no fine-tuning), ``no_ft`` / ``meta_il`` / ``meta_lfo`` on the reported split
-(means over tasks and seeds; ``*_std``: standard deviation over seeds of the task means),
+(means over tasks and seeds; ``*_std``: standard deviation over seeds of the task means, or,
+where the results come from several offline models (``offline_seeds``: the seeds of their expert
+data and offline training), over the models of each model's mean: the spread a comparison of
+methods must exceed),
 ``data_efficiency`` (per task the paper's mean of the two smallest episodes-until-first-success
 over seeds, then the mean over the tasks where some seed succeeded; ``data_efficiency_paper``:
 the same with episodes counted per 20-episode iteration, the paper's convention), fine-tuned
@@ -16,6 +19,11 @@ Examples:
     >>> row = summarize_row({"meta-lfo": lfo})
     >>> row["meta_lfo"], row["meta_lfo_std"], row["data_efficiency"], row["data_efficiency_paper"]
     (0.75, 0.25, 16.5, 30.0)
+    >>> two_models = [TaskResult("a", s, "meta-il", 0.0, a, offline_seed=m)
+    ...               for m, s, a in ((0, 0, 1.0), (0, 1, 0.8), (1, 0, 0.4), (1, 1, 0.2))]
+    >>> row = summarize_row({"meta-il": two_models})
+    >>> row["meta_il"], row["meta_il_std"], row["seeds"], row["offline_seeds"]
+    (0.6, 0.3, [0, 1], [0, 1])
 """
 from __future__ import annotations
 
@@ -33,20 +41,23 @@ __all__ = ["ROW_KEYS", "summarize_row", "per_task", "markdown_table", "markdown_
 #: the keys of every row (``--summary --json``)
 ROW_KEYS = ("suite", "observation", "scale", "method", "rule", "split", "train", "no_ft", "no_ft_std",
             "meta_il", "meta_il_std", "meta_lfo", "meta_lfo_std", "data_efficiency",
-            "data_efficiency_paper", "tasks_without_success", "seeds", "finetuned", "finetuned_percent")
+            "data_efficiency_paper", "tasks_without_success", "seeds", "offline_seeds", "finetuned",
+            "finetuned_percent")
 PAPER_ITERATION = 20  # episodes per meta-LfO iteration in the paper
 
 
 def _mean_std(results: Sequence[TaskResult], attr: str) -> tuple[float | None, float | None]:
-    """Mean over tasks and seeds, and the std over seeds of the per-seed task means (``None`` over
-    a single seed: there is no spread to report)."""
+    """Mean over tasks and seeds, and the std over seeds of the per-seed task means, or over
+    offline models of the per-model means where the results come from several (``None`` over a
+    single seed: there is no spread to report)."""
     if not results:
         return None, None
-    by_seed = defaultdict(list)
+    across_models = len({r.offline_seed for r in results}) > 1
+    groups = defaultdict(list)
     for r in results:
-        by_seed[r.seed].append(getattr(r, attr))
-    seed_means = [float(np.mean(v)) for v in by_seed.values()]
-    std = round(float(np.std(seed_means)), 4) if len(seed_means) > 1 else None
+        groups[r.offline_seed if across_models else r.seed].append(getattr(r, attr))
+    means = [float(np.mean(v)) for v in groups.values()]
+    std = round(float(np.std(means)), 4) if len(means) > 1 else None
     return round(float(np.mean([getattr(r, attr) for r in results])), 4), std
 
 
@@ -78,6 +89,7 @@ def summarize_row(results: dict[str, Sequence[TaskResult]], **labels) -> dict:
         row["data_efficiency"], row["tasks_without_success"] = _efficiency(lfo)
         row["data_efficiency_paper"] = _efficiency(lfo, PAPER_ITERATION)[0]
     row["seeds"] = sorted({r.seed for key in ("meta-il", "meta-lfo", "no-ft") for r in results.get(key, [])}) or None
+    row["offline_seeds"] = sorted({r.offline_seed for rs in results.values() for r in rs}) or None
     return row
 
 
@@ -105,7 +117,8 @@ def _cell(mean, std=None) -> str:
 def markdown_table(rows: Sequence[dict]) -> str:
     """The paper's Table 1 layout, one line per row (the columns name the rows' split: "Test" or
     "Validation"), with the adaptation seeds of each row's results (a column over one seed has
-    no ± )."""
+    no ± ) and, where a row pools several offline models, their seeds (its ± is then over the
+    models)."""
     split = (rows[0]["split"] or "test").capitalize() if rows else "Test"
     lines = [f"| method | meta-LfO rule | adaptation seeds | Train | {split} no-FT | {split} meta-IL (1 shot) | "
              f"{split} meta-LfO | data efficiency (episodes / paper) | fine-tuned params (% of DT) |",
@@ -116,6 +129,8 @@ def markdown_table(rows: Sequence[dict]) -> str:
             eff += f" ({r['tasks_without_success']} tasks x)"
         params = "-" if r["finetuned"] is None else f"{r['finetuned']:,} ({r['finetuned_percent']:.2f}%)"
         seeds = ", ".join(str(x) for x in r.get("seeds") or []) or "-"
+        if len(r.get("offline_seeds") or []) > 1:
+            seeds += f" x offline {', '.join(str(x) for x in r['offline_seeds'])} (± over models)"
         lines.append(f"| {r['method']} | {r['rule'] or '-'} | {seeds} | {_cell(r['train'])} | "
                      f"{_cell(r['no_ft'], r['no_ft_std'])} | {_cell(r['meta_il'], r['meta_il_std'])} | "
                      f"{_cell(r['meta_lfo'], r['meta_lfo_std'])} | {eff} | {params} |")
