@@ -39,6 +39,10 @@ def test_the_hypernetworks_demonstrations_key_its_checkpoint_only():
     paper = offline_keys(cfg, spec, {}, train, 0)
     more = offline_keys(cfg.replace(offline={"hypernet_demos": "demos+episodes"}), spec, {}, train, 0)
     assert paper[0] == more[0] and paper[1] != more[1]  # the DT is shared, the hypernetwork is not
+    cropped = offline_keys(cfg.replace(offline={"hypernet_demo_crop": 0.5}), spec, {}, train, 0)
+    assert cropped[0] == paper[0] and cropped[1] not in (paper[1], more[1])
+    with pytest.raises(ValueError, match="hypernet_demo_crop must be in"):
+        cfg.replace(offline={"hypernet_demo_crop": 1.0})
 
 
 def test_the_few_training_tasks_ablation_pretrains_on_ten():

@@ -132,3 +132,26 @@ def test_the_offline_models_are_their_seeds_whatever_drew_random_numbers_before(
                                                   getattr(again, module).parameters())]
         assert all(same), module
     assert not all(torch.equal(a, b) for a, b in zip(first.backbone.parameters(), other.backbone.parameters()))
+
+
+def test_cropped_demos_train_their_own_hypernetwork_on_the_shared_dt(tmp_path, monkeypatch):
+    from torchrl_hdt.data import sampler as sampler_module
+    from torchrl_hdt.train.pipeline import run_offline
+
+    crops = []
+    init = sampler_module.MultiTaskSampler.__init__
+
+    def recording_init(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        crops.append(self.demo_crop)
+
+    monkeypatch.setattr(sampler_module.MultiTaskSampler, "__init__", recording_init)
+    cfg = get_training_preset("tiny")
+    common = dict(workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
+    whole = run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
+    cropped = run_offline("pointmaze", cfg.replace(offline=dict(hypernet_demo_crop=0.5)), tmp_path, tmp_path / "data",
+                          **common)
+    assert crops == [0.0, 0.0, 0.0, 0.5]  # (DT, hypernetwork) twice: only the second hypernetwork's demos cropped
+    names = sorted(p.name.split("-")[0] for p in (tmp_path / "checkpoints").iterdir())
+    assert names == ["hypernet", "hypernet", "pretrain"] and cropped.key != whole.key
+    assert not all(torch.equal(a, b) for a, b in zip(whole.hypernet.parameters(), cropped.hypernet.parameters()))

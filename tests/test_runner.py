@@ -103,6 +103,7 @@ def test_adaptation_dir_names_the_settings(offline, tmp_path):
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(lfo=dict(collector_workers=2)), "meta-lfo")
     # the hypernetwork's demonstrations are in the offline key (test_methods), not named twice
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(hypernet_demos="demos+episodes")), "meta-lfo")
+    assert a == adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(hypernet_demo_crop=0.5)), "meta-lfo")
     assert a != adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(batch_per_task=3)), "meta-lfo")
     # settings added later leave the keys of the results made before them (at their defaults)
     for changed in (dict(exploration="gaussian"), dict(noise_std=0.5), dict(returns_to_go="collected")):

@@ -180,3 +180,28 @@ def test_demos_from_episodes_too(dataset):
     assert (default["demo", "observation"][:, 0, 0] - default["task_id"] == DEMO_MARK).all()
     with pytest.raises(ValueError, match="demos_from"):
         MultiTaskSampler(dataset, demos_from="episodes")
+
+
+def test_demo_crop_gives_suffixes_timed_from_zero_shared_by_a_tasks_windows(dataset):
+    """``demo_crop=0.5``: each task's demo of a batch starts at a step in [0, T // 2] (its obs
+    step mark), is timed from 0, masked after its last step, the same for the task's M windows;
+    every start gets drawn; the windows are as without it; 0 gives the whole demos."""
+    crop = MultiTaskSampler(dataset, batch_per_task=4, context=3, seed=2, demo_crop=0.5)
+    starts = set()
+    for _ in range(60):
+        batch = crop.sample()
+        obs, mask = batch["demo", "observation"], batch["demo", "mask"]
+        start = obs[:, 0, 2].long() - 1  # the step mark is step + 1
+        starts |= set(start.tolist())
+        assert (start.reshape(3, 4) == start.reshape(3, 4)[:, :1]).all()  # one suffix per task
+        assert torch.equal(mask.sum(-1), T - start) and torch.equal(batch["demo", "timestep"][0], torch.arange(T))
+        valid = torch.arange(T)[None] < (T - start)[:, None]
+        assert torch.equal(mask, valid)
+        assert torch.equal(obs[..., 2][mask], (torch.arange(T)[None] + start[:, None] + 1).float()[mask])
+        assert torch.equal(obs[..., 0], (batch["task_id"][:, None] + DEMO_MARK).float().expand(-1, T))
+    assert starts == set(range(T // 2 + 1))
+    whole = MultiTaskSampler(dataset, batch_per_task=4, context=3, seed=2).sample()
+    assert whole["demo", "mask"].all() and (whole["demo", "observation"][:, 0, 2] == 1).all()
+    assert "demo_crop=0.5" in repr(crop)
+    with pytest.raises(ValueError, match="demo_crop"):
+        MultiTaskSampler(dataset, demo_crop=1.0)

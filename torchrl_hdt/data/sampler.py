@@ -33,7 +33,8 @@ key                             shape               meaning
 ``("demo", "observation")``     ``[B, H, obs]``     a whole noise-free demo of the same task
 ``("demo", "return_to_go")``    ``[B, H, 1]``
 ``("demo", "timestep")``        ``[B, H]``
-``("demo", "mask")``            ``[B, H]``          all True (demos are whole episodes)
+``("demo", "mask")``            ``[B, H]``          all True (demos are whole episodes; with
+                                                    ``demo_crop``: False on a cropped demo's tail)
 ``("demo", "id")``              ``[B]``             int64, which demo (equal ids: the same demo)
 ``("demo", "action")``          ``[B, H, act]``     only with ``demo_actions=True`` (meta-IL)
 ==============================  ==================  =========================================
@@ -91,28 +92,43 @@ def gather_windows(episodes: TensorDictBase, episode: torch.Tensor, end: torch.T
     return out
 
 
-def gather_demos(demos: TensorDictBase, index: torch.Tensor) -> TensorDict:
-    """Whole demonstrations ``demos[index]`` (``[B, H]``) with ``"timestep"`` and an all-True ``"mask"``.
+def gather_demos(demos: TensorDictBase, index: torch.Tensor, start: torch.Tensor | None = None) -> TensorDict:
+    """Whole demonstrations ``demos[index]`` (``[B, H]``) with ``"timestep"`` and an all-True ``"mask"``;
+    with ``start`` (``[B]`` steps), each one's suffix from step ``start`` instead, moved to the front
+    and timed from 0 as a demonstration that starts there would be, its tail ``mask=False``.
 
     Examples:
         >>> demos = TensorDict({"observation": torch.zeros(3, 4, 2)}, [3, 4])
         >>> d = gather_demos(demos, torch.tensor([2, 0]))
         >>> d["observation"].shape, d["timestep"][0].tolist(), bool(d["mask"].all())
         (torch.Size([2, 4, 2]), [0, 1, 2, 3], True)
+        >>> demos = TensorDict({"observation": torch.arange(4.0).reshape(1, 4, 1)}, [1, 4])
+        >>> d = gather_demos(demos, torch.tensor([0]), start=torch.tensor([1]))
+        >>> d["observation"][0, :, 0].tolist(), d["timestep"][0].tolist(), d["mask"][0].tolist()
+        ([1.0, 2.0, 3.0, 3.0], [0, 1, 2, 3], [True, True, True, False])
     """
-    out = demos[index]
     length = demos.shape[1]
-    out.set("timestep", torch.arange(length, device=index.device).repeat(len(index), 1))
-    out.set("mask", torch.ones(len(index), length, dtype=torch.bool, device=index.device))
+    steps = torch.arange(length, device=index.device).repeat(len(index), 1)
+    if start is None:
+        out = demos[index]
+        mask = torch.ones(len(index), length, dtype=torch.bool, device=index.device)
+    else:
+        if bool(((start < 0) | (start >= length)).any()):
+            raise ValueError(f"demo crop starts must be in [0, {length}), got {start.tolist()}")
+        source = (steps + start[:, None]).clamp(max=length - 1)  # the tail repeats the last step, masked out
+        out = demos[index[:, None], source]
+        mask = steps < length - start[:, None]
+    out.set("timestep", steps)
+    out.set("mask", mask)
     return out
 
 
 def _batch(episodes: TensorDictBase, demos: TensorDictBase, episode: torch.Tensor, end: torch.Tensor,
-           demo: torch.Tensor, task_id: torch.Tensor, context: int) -> TensorDict:
+           demo: torch.Tensor, task_id: torch.Tensor, context: int, demo_start: torch.Tensor | None = None) -> TensorDict:
     out = gather_windows(episodes, episode, end, context)
     out.batch_size = out.batch_size[:1]
     out.set("task_id", task_id)
-    demo_td = gather_demos(demos, demo)
+    demo_td = gather_demos(demos, demo, demo_start)
     demo_td.batch_size = demo_td.batch_size[:1]
     demo_td.set("id", demo)  # samples sharing a demo share one hypernetwork encoding
     out.set("demo", demo_td)
@@ -145,6 +161,10 @@ class MultiTaskSampler:
             noise-free demonstrations, the paper's) or ``"demos+episodes"`` (those and the task's
             noisy training episodes: more distinct demonstrations per task for the hypernetwork;
             their actions are never read unless ``demo_actions``).
+        demo_crop: the largest fraction of a demonstration's steps cut from its start: each
+            task's demo of a batch is its suffix from a step drawn uniformly in ``[0, demo_crop *
+            H]``, timed from 0 (see :func:`gather_demos`), so the hypernetwork also reads
+            demonstrations that start where none of the task's own do (0: whole demos, the paper's).
         device: where the data live and batches are made.
         seed: seed of the sampler's generator (``None``: drawn from torch's global RNG).
         shard: ``(rank, world_size)`` of data-parallel training: every rank draws the whole
@@ -170,7 +190,7 @@ class MultiTaskSampler:
     def __init__(self, dataset: ExpertDataset, tasks: Sequence[int | str | Task] | None = None,
                  batch_per_task: int = 16, context: int = 20, demo_actions: bool = False,
                  demos_from: str = "demos", device: torch.device | str = "cpu", seed: int | None = None,
-                 shard: tuple[int, int] = (0, 1)):
+                 shard: tuple[int, int] = (0, 1), demo_crop: float = 0.0):
         rank, world = shard
         if not 0 <= rank < world or batch_per_task % world:
             raise ValueError(f"shard {shard}: need 0 <= rank < world_size and batch_per_task "
@@ -181,6 +201,9 @@ class MultiTaskSampler:
             raise ValueError(f"no tasks to sample from in {dataset.root}")
         if demos_from not in DEMO_SOURCES:
             raise ValueError(f"demos_from must be one of {DEMO_SOURCES}, got {demos_from!r}")
+        if not 0.0 <= demo_crop < 1.0:
+            raise ValueError(f"demo_crop must be in [0, 1), got {demo_crop}")
+        self.demo_crop = demo_crop
         self.batch_per_task, self.context, self.demo_actions = batch_per_task, context, demo_actions
         self.device = torch.device(device)
         demo_keys = DEMO_KEYS + (("action",) if demo_actions else ())
@@ -219,13 +242,17 @@ class MultiTaskSampler:
         drawn = self._randint(self.n_demos).reshape(-1, self.batch_per_task)[:, :1]
         demo = self._task_index * self.n_demos + drawn.expand(-1, self.batch_per_task).reshape(-1)
         end, rows = self._randint(length), self._rows
+        start = None
+        if self.demo_crop:  # one suffix per task, shared by its M windows (they share its encoding)
+            start = self._randint(int(self.demo_crop * self._demos.shape[1]) + 1)
+            start = start.reshape(-1, self.batch_per_task)[:, :1].expand(-1, self.batch_per_task).reshape(-1)[rows]
         return _batch(self._episodes, self._demos, episode[rows], end[rows], demo[rows],
-                      self._task_id[rows], self.context)
+                      self._task_id[rows], self.context, start)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(tasks={len(self.tasks)}, batch_per_task={self.batch_per_task}, "
                 f"context={self.context}, episodes/task={self.n_episodes}, demos/task={self.n_demos}, "
-                f"demo_actions={self.demo_actions}, device={self.device})")
+                f"demo_actions={self.demo_actions}, demo_crop={self.demo_crop}, device={self.device})")
 
 
 def demo_batch(demos: TensorDictBase, batch_size: int, context: int, demo_actions: bool = False,

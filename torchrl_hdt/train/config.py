@@ -144,10 +144,16 @@ class OfflineConfig(_Group):
     #: paper's) or "demos+episodes" (its noisy training episodes too, without their actions:
     #: ten times the distinct demonstrations at the small scale)
     hypernet_demos: Literal[DEMO_SOURCES] = "demos"
+    #: the largest fraction of a demonstration's steps cut from its start in hypernetwork training
+    #: (each task's demo of a batch is its suffix from a uniformly drawn step, timed from 0): demos
+    #: that start in cells the training tasks never start in, as unseen tasks' do (0: the paper's)
+    hypernet_demo_crop: float = 0.0
 
     def _rules(self):
         self._at_least(1, "updates_per_iteration", "batch_per_task")
         self._at_least(0, "pretrain_iterations", "hypernet_iterations", "warmup_steps")
+        if not 0.0 <= self.hypernet_demo_crop < 1.0:
+            raise ValueError(f"offline.hypernet_demo_crop must be in [0, 1), got {self.hypernet_demo_crop}")
 
 
 @dataclass(frozen=True)

@@ -39,10 +39,10 @@ def set_normalization(dataset: ExpertDataset, *modules: torch.nn.Module, stats: 
 def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.nn.Module],
                 dataset: ExpertDataset, cfg: PipelineConfig, iterations: int, directory: str | Path,
                 seed: int = 0, logger=None, progress: bool = True, tasks: list | None = None,
-                demos_from: str = "demos", made_from: dict | None = None) -> dict:
+                demos_from: str = "demos", made_from: dict | None = None, demo_crop: float = 0.0) -> dict:
     """Trains the parameters of ``trained`` modules (everything else in ``actor`` stays frozen) on
     windows of ``tasks`` (default: the dataset's training tasks), each paired with a demonstration
-    drawn as ``demos_from`` says (:class:`~torchrl_hdt.data.MultiTaskSampler`); ``made_from`` as
+    drawn as ``demos_from`` and cropped as ``demo_crop`` say (:class:`~torchrl_hdt.data.MultiTaskSampler`); ``made_from`` as
     in :class:`~torchrl_hdt.train.stage.Stage` (what the frozen part was trained with).
 
     Returns the stage's result (see :meth:`Stage.run`).
@@ -55,7 +55,7 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     rank, world_size = world()
     broadcast_module(actor)  # a fresh model starts alike on every rank
     sampler = MultiTaskSampler(dataset, tasks, batch_per_task=cfg.offline.batch_per_task, context=cfg.context,
-                               demos_from=demos_from, seed=seed, shard=(rank, world_size))
+                               demos_from=demos_from, seed=seed, shard=(rank, world_size), demo_crop=demo_crop)
     learner = Learner(make_dt_loss(actor), params, lr=cfg.offline.lr, weight_decay=cfg.weight_decay,
                       warmup_steps=cfg.offline.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     state = {f"module{i}": m for i, m in enumerate(trained)}
@@ -94,7 +94,8 @@ def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: Expert
                        progress: bool = True, tasks: list | None = None) -> dict:
     """Algorithm 1, hypernetwork training with the pre-trained DT frozen: only the hypernetwork
     learns, every window's adapters generated from a demonstration of its task (without actions),
-    per sample, drawn from ``cfg.offline.hypernet_demos``. The DT's weights get no gradient and stay
+    per sample, drawn from ``cfg.offline.hypernet_demos`` (suffixes of them with
+    ``cfg.offline.hypernet_demo_crop``). The DT's weights get no gradient and stay
     bit-identical. Resumable: the stage's checkpoint is ``<directory>/hypernet.pt``; it records the
     DT's pre-training iterations (``cfg.offline.pretrain_iterations``, which the directory's key
     leaves out), so a DT pre-trained further never reads back a hypernetwork fit to the shorter one.
@@ -102,4 +103,5 @@ def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: Expert
     actor = make_hdt_actor(backbone, hypernet)
     return fit_offline("hypernet", actor, [hypernet], dataset, cfg, cfg.offline.hypernet_iterations,
                        directory, seed, logger, progress, tasks, demos_from=cfg.offline.hypernet_demos,
+                       demo_crop=cfg.offline.hypernet_demo_crop,
                        made_from={"pretrain_iterations": cfg.offline.pretrain_iterations})

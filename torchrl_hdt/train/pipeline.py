@@ -149,8 +149,9 @@ def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_t
         settings[key] = getattr(getattr(cfg, group) if group else cfg, key)
     pretrain = settings_key(settings, spec.backbone, spec.finetune == "prompt", dataset_meta,
                             [t.name for t in train_tasks], seed)
-    # the paper's demonstrations leave the key as it was before the setting existed
+    # the paper's demonstrations, whole, leave the key as it was before the settings existed
     demos = [] if cfg.offline.hypernet_demos == "demos" else [cfg.offline.hypernet_demos]
+    demos += [f"crop={cfg.offline.hypernet_demo_crop}"] if cfg.offline.hypernet_demo_crop else []
     return pretrain, settings_key(pretrain, _hashed(spec.adapter), _hashed(spec.hypernet), *demos)
 
 

@@ -114,7 +114,8 @@ def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, s
         adaptation["lfo"] = {k: v for k, v in adaptation["lfo"].items()
                              if k != "collector_workers" and LFO_ADDED.get(k, object()) != v}
     # in offline.key already (where the paper's value leaves it unchanged), so results keep their directories
-    adaptation["offline"] = {k: v for k, v in adaptation["offline"].items() if k != "hypernet_demos"}
+    adaptation["offline"] = {k: v for k, v in adaptation["offline"].items()
+                             if k not in ("hypernet_demos", "hypernet_demo_crop")}
     return Path(out_dir) / f"{setting}-{cfg.model_name}-{init}-{settings_key(offline.key, adaptation, setting, init)}"
 
 
