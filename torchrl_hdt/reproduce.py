@@ -287,7 +287,8 @@ def _compare(args, p: Plan) -> dict:
         for offline_seed in args.offline_seeds:
             off = _offline(method, args, p, cfg, logger, progress, offline_seed)
             # the Train column: greedy success on tasks this method's offline stages trained on
-            train_eval = [t.name for t in evenly_spaced(off.splits["train"], args.train_tasks)] if args.train_tasks else []
+            train_eval = ([t.name for t in evenly_spaced(off.splits["train"], args.train_tasks)]
+                          if args.train_tasks else [])
 
             def run(setting, task_names, seeds, c=cfg, **kw):
                 measured = run_adaptation(off, c, setting, task_names, seeds,
@@ -308,7 +309,8 @@ def _compare(args, p: Plan) -> dict:
                     and is_main():  # the first offline seed's adapters
                 demos = {t.name: demo_without_actions(off.dataset.demos(t.name)[0]) for t in suite.tasks}
                 adapters = generated_adapters(off.hypernet, demos)
-                tsne_figure, tsne = plot_tsne(adapters, split_of, out / "tsne_adapters.png", f"generated adapters, {name}")
+                tsne_figure, tsne = plot_tsne(adapters, split_of, out / "tsne_adapters.png",
+                                              f"generated adapters, {name}")
                 probe = _goal_probes(suite, off.splits, {"generated adapters": adapters,
                                                          "demo's last observation": {n: d["observation"][-1]
                                                                                      for n, d in demos.items()}})

@@ -124,7 +124,8 @@ def gather_demos(demos: TensorDictBase, index: torch.Tensor, start: torch.Tensor
 
 
 def _batch(episodes: TensorDictBase, demos: TensorDictBase, episode: torch.Tensor, end: torch.Tensor,
-           demo: torch.Tensor, task_id: torch.Tensor, context: int, demo_start: torch.Tensor | None = None) -> TensorDict:
+           demo: torch.Tensor, task_id: torch.Tensor, context: int,
+           demo_start: torch.Tensor | None = None) -> TensorDict:
     out = gather_windows(episodes, episode, end, context)
     out.batch_size = out.batch_size[:1]
     out.set("task_id", task_id)
