@@ -43,7 +43,8 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     """Trains the parameters of ``trained`` modules (everything else in ``actor`` stays frozen) on
     windows of ``tasks`` (default: the dataset's training tasks), each paired with a demonstration
     drawn as ``demos_from`` and cropped as ``demo_crop`` say
-    (:class:`~torchrl_hdt.data.MultiTaskSampler`); ``made_from`` as in :class:`~torchrl_hdt.train.stage.Stage` (what the frozen part was trained with).
+    (:class:`~torchrl_hdt.data.MultiTaskSampler`); ``made_from`` as in
+    :class:`~torchrl_hdt.train.stage.Stage` (what the frozen part was trained with).
 
     Returns the stage's result (see :meth:`Stage.run`).
     """
