@@ -229,6 +229,24 @@ def _offline(method, args, p: Plan, cfg: PipelineConfig, logger, progress: bool,
                        train_hypernet=method.init == "hypernet", progress=progress, suite_kwargs=p.suite_kwargs)
 
 
+def _adapt_model(method, off, cfg: PipelineConfig, args, p: Plan, rules: list, train_eval: list, logger,
+                 progress: bool) -> dict:
+    """``{rule: {setting: [TaskResult]}}`` of one offline model: the Train column on ``train_eval``,
+    meta-IL (shared by the rules' rows) and meta-LfO under each rule, each read back where done."""
+    def run(setting, task_names, seeds, c=cfg, **kw):
+        return run_adaptation(off, c, setting, task_names, seeds,
+                              adaptation_dir(p.root / "adapt", off, c, setting, method.init), init=method.init,
+                              logger=logger, progress=progress,
+                              videos=0 if method.kind in ("baseline", "simpl") else c.log.videos, **kw)
+
+    shared = {"no-ft-train": run("no-ft", train_eval, args.seeds[:1]) if train_eval else []}
+    if "meta-il" in args.settings and "meta-il" in method.adapts:
+        shared["meta-il"] = run("meta-il", p.tasks, args.seeds, il_curve=args.il_curve)
+    return {rule: {**shared, **({} if rule is None else {"meta-lfo": run(
+        "meta-lfo", p.tasks, args.seeds, c=cfg.replace(lfo=rule_settings(rule, cfg.lfo.episodes_per_iteration)))})}
+        for rule in rules}
+
+
 def _explore(args, p: Plan) -> dict:
     """``--explore``: per method and task of the split, one batch of episodes per exploration
     (:func:`~torchrl_hdt.train.exploration.exploration_spread`, the model before adaptation,
@@ -289,22 +307,11 @@ def _compare(args, p: Plan) -> dict:
             # the Train column: greedy success on tasks this method's offline stages trained on
             train_eval = ([t.name for t in evenly_spaced(off.splits["train"], args.train_tasks)]
                           if args.train_tasks else [])
-
-            def run(setting, task_names, seeds, c=cfg, **kw):
-                measured = run_adaptation(off, c, setting, task_names, seeds,
-                                          adaptation_dir(root / "adapt", off, c, setting, method.init),
-                                          init=method.init, logger=logger, progress=progress,
-                                          videos=0 if method.kind in ("baseline", "simpl") else c.log.videos, **kw)
-                return [dataclasses.replace(r, offline_seed=offline_seed) for r in measured]
-
-            shared = {"no-ft-train": run("no-ft", train_eval, args.seeds[:1]) if train_eval else []}
-            if "meta-il" in args.settings and "meta-il" in method.adapts:
-                shared["meta-il"] = run("meta-il", tasks, args.seeds, il_curve=args.il_curve)
-            for rule in rules:
-                lfo = {} if rule is None else {"meta-lfo": run("meta-lfo", tasks, args.seeds, c=cfg.replace(
-                    lfo=rule_settings(rule, cfg.lfo.episodes_per_iteration)))}
-                for setting, measured in {**shared, **lfo}.items():
-                    results[rule][setting] += measured
+            measured = _adapt_model(method, off, cfg, args, p, rules, train_eval, logger, progress)
+            for rule, settings in measured.items():
+                for setting, task_results in settings.items():
+                    results[rule][setting] += [dataclasses.replace(r, offline_seed=offline_seed)
+                                               for r in task_results]
             if tsne is None and method.name == "hdt" and off.hypernet is not None and method.init == "hypernet" \
                     and is_main():  # the first offline seed's adapters
                 demos = {t.name: demo_without_actions(off.dataset.demos(t.name)[0]) for t in suite.tasks}
@@ -314,8 +321,8 @@ def _compare(args, p: Plan) -> dict:
                 probe = _goal_probes(suite, off.splits, {"generated adapters": adapters,
                                                          "demo's last observation": {n: d["observation"][-1]
                                                                                      for n, d in demos.items()}})
-            train_evaluated[method.label] = train_eval
             offline_seconds[method.label].update({k: v if v is None else round(v, 1) for k, v in off.seconds.items()})
+        train_evaluated[method.label] = train_eval  # the same tasks for every offline seed
         finetuned, percent = _finetuned(off, suite)
         labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
                       split=args.split, finetuned=finetuned, finetuned_percent=round(percent, 3))

@@ -234,19 +234,20 @@ class MultiTaskSampler:
     def _randint(self, high: int) -> torch.Tensor:
         return torch.randint(high, (self.batch_size,), generator=self.generator, device=self.device)
 
+    def _per_task(self, high: int) -> torch.Tensor:
+        """One draw per task, shared by its M windows (drawn per window, the first kept: the same
+        random stream as per-window draws, so one-demo datasets sample exactly as they did)."""
+        drawn = self._randint(high).reshape(-1, self.batch_per_task)[:, :1]
+        return drawn.expand(-1, self.batch_per_task).reshape(-1)
+
     def sample(self) -> TensorDict:
         """One batch ``[n_tasks * M]`` (keys in the module docstring)."""
         length = self._episodes.shape[1]
         episode = self._task_index * self.n_episodes + self._randint(self.n_episodes)
-        # one demo per task, shared by its M windows (drawn per window, the first kept: the same
-        # random stream as per-window draws, so one-demo datasets sample exactly as they did)
-        drawn = self._randint(self.n_demos).reshape(-1, self.batch_per_task)[:, :1]
-        demo = self._task_index * self.n_demos + drawn.expand(-1, self.batch_per_task).reshape(-1)
+        demo = self._task_index * self.n_demos + self._per_task(self.n_demos)  # windows of a task share its demo
         end, rows = self._randint(length), self._rows
-        start = None
-        if self.demo_crop:  # one suffix per task, shared by its M windows (they share its encoding)
-            start = self._randint(int(self.demo_crop * self._demos.shape[1]) + 1)
-            start = start.reshape(-1, self.batch_per_task)[:, :1].expand(-1, self.batch_per_task).reshape(-1)[rows]
+        # a cropped demo's suffix is the task's too: its windows share one encoding
+        start = self._per_task(int(self.demo_crop * self._demos.shape[1]) + 1)[rows] if self.demo_crop else None
         return _batch(self._episodes, self._demos, episode[rows], end[rows], demo[rows],
                       self._task_id[rows], self.context, start)
 
