@@ -360,3 +360,22 @@ def test_workers_die_with_their_parent(tmp_path):
     while any(map(_alive, workers)) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not any(map(_alive, workers)), f"orphans survive: {[w for w in workers if _alive(w)]}"
+
+
+def test_episode_starts_any_moves_the_episodes_not_the_demos(tmp_path):
+    """PointMaze episodes from any cell (``episode_starts="any"``): recorded in meta.json, the demos
+    keep the task's start; a suite without other starts refuses the option."""
+    pytest.importorskip("torchrl_hdt.envs.pointmaze")
+    args = dict(episodes=6, demos=1, tasks=["s3_3-g1_1"], suite_kwargs={"max_episode_steps": 5}, progress=False)
+    collect("pointmaze", tmp_path / "task", **args)
+    collect("pointmaze", tmp_path / "any", episode_starts="any", **args)
+    task, any_ = ExpertDataset(tmp_path / "task"), ExpertDataset(tmp_path / "any")
+    assert "episode_starts" not in task.meta and any_.meta["episode_starts"] == "any"
+    near = lambda xy: ((xy - torch.tensor([-0.5, 0.5])).abs() <= 0.25 + 1e-5).all(-1)  # cell (3, 3)
+    assert near(task.episodes("s3_3-g1_1")["observation"][:, 0, :2]).all()
+    assert near(any_.episodes("s3_3-g1_1")["observation"][:, 0, :2]).sum() <= 1
+    torch.testing.assert_close(any_.demos("s3_3-g1_1")["observation"], task.demos("s3_3-g1_1")["observation"])
+    with pytest.raises(ValueError, match="other settings.*episode_starts"):
+        collect("pointmaze", tmp_path / "task", episode_starts="any", **args)
+    with pytest.raises(ValueError, match="episode_starts must be one of"):
+        run(tmp_path / "toy", episode_starts="any")

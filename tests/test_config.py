@@ -62,7 +62,8 @@ def test_every_nested_field_is_accounted_for():
     leaves = {f"{k}.{kk}" if isinstance(v, dict) else k for k, v in PipelineConfig().to_dict().items()
               for kk in (v if isinstance(v, dict) else [None])}
     assert leaves - set(FLAT.values()) == {"il.lr", "log.logger", "log.videos", "lfo.collector_workers",
-                                           "offline.hypernet_demos", "offline.hypernet_demo_crop", "lfo.exploration", "lfo.noise_std",
+                                           "offline.hypernet_demos", "offline.hypernet_demo_crop",
+                                           "data.episode_starts", "lfo.exploration", "lfo.noise_std",
                                            "lfo.returns_to_go"}
 
 

@@ -251,3 +251,32 @@ def test_envs_leave_no_temporary_xml(suite, tmp_path, monkeypatch):
     env.rollout(5)
     env.close()
     assert list(tmp_path.iterdir()) == []
+
+
+def _cell_of(xy):
+    """The maze cell ``(row, column)`` holding position ``xy``."""
+    return int(np.floor(len(MEDIUM_MAZE) / 2 - float(xy[1]))), int(np.floor(float(xy[0]) + len(MEDIUM_MAZE[0]) / 2))
+
+
+def test_any_start_draws_free_cells_but_the_goal_reproducibly(suite):
+    task = suite.task("s3_3-g1_1")
+    env = suite.make_env(task, num_envs=10, start="any")
+    from torchrl_hdt.envs.suite import seed_episodes
+
+    def starts(seeds):
+        seed_episodes(env, seeds)
+        obs = env.reset()["expert_observation"]
+        assert all(_in_cell(o[4:6], task.params["goal"]) for o in obs)  # the goal stays the task's
+        return [_cell_of(o[:2]) for o in obs]
+
+    first = starts(list(range(10)))
+    assert first == starts(list(range(10)))  # the episode seeds fix the starts
+    assert len(set(first)) >= 5 and task.params["goal"] not in first
+    assert all(MEDIUM_MAZE[i][j] == 0 for i, j in first)
+    many = {c for s in range(0, 100, 10) for c in starts(list(range(s, s + 10)))}
+    assert len(many) >= 20  # of the 25 free cells other than the goal's
+    env.close()
+    # the task's start by default, and bad values refused
+    assert _cell_of(suite.make_env(task, seed=0).reset()["expert_observation"][:2]) == task.params["start"]
+    with pytest.raises(ValueError, match="start must be one of"):
+        suite.make_env(task, start="random")

@@ -155,3 +155,18 @@ def test_cropped_demos_train_their_own_hypernetwork_on_the_shared_dt(tmp_path, m
     names = sorted(p.name.split("-")[0] for p in (tmp_path / "checkpoints").iterdir())
     assert names == ["hypernet", "hypernet", "pretrain"] and cropped.key != whole.key
     assert not all(torch.equal(a, b) for a, b in zip(whole.hypernet.parameters(), cropped.hypernet.parameters()))
+
+
+def test_episodes_from_any_start_are_their_own_data_and_models(tmp_path):
+    """``data.episode_starts="any"``: the data say so, the models are keyed apart, and the
+    default's data directory refuses the other setting instead of mixing the two."""
+    from torchrl_hdt.train.pipeline import run_offline
+
+    cfg = get_training_preset("tiny")
+    common = dict(workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
+    task = run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
+    anywhere = cfg.replace(data=dict(episode_starts="any"))
+    any_ = run_offline("pointmaze", anywhere, tmp_path, tmp_path / "data-any", **common)
+    assert any_.key != task.key and any_.dataset.meta["episode_starts"] == "any"
+    with pytest.raises(ValueError, match="other settings.*episode_starts"):
+        run_offline("pointmaze", anywhere, tmp_path, tmp_path / "data", **common)

@@ -128,10 +128,16 @@ _ROLLOUT_KEYS = ("observation", "action", ("next", "reward"), ("next", "success"
 BATCH = 10
 
 
-def _seeded_env(suite: Suite, task: Task, env_seeds: list[int]):
+def _make_env(suite: Suite, task: Task, num_envs: int | None, start: str):
+    """The task's env (a batch of ``num_envs``); ``start`` other than ``"task"`` is passed to
+    ``make_env`` (suites that offer no other start do not take the argument)."""
+    return suite.make_env(task, num_envs=num_envs, **({} if start == "task" else {"start": start}))
+
+
+def _seeded_env(suite: Suite, task: Task, env_seeds: list[int], start: str = "task"):
     """A batch of envs seeded with ``env_seeds`` before every reset (:class:`EnvSlice`), so the
     episodes start alike however many resets the collector issues."""
-    return suite.make_env(task, num_envs=len(env_seeds)).append_transform(EnvSlice(0, env_seeds))
+    return _make_env(suite, task, len(env_seeds), start).append_transform(EnvSlice(0, env_seeds))
 
 
 class _NoisyExpertFromFirstStep(NoisyPolicy):
@@ -151,13 +157,13 @@ class _NoisyExpertFromFirstStep(NoisyPolicy):
 
 
 def _collect_part_multi(suite: Suite, task: Task, part: str, n: int, noise: float, seed: int, length: int,
-                        workers: int) -> TensorDictBase:
+                        workers: int, start: str = "task") -> TensorDictBase:
     """One task part over TorchRL's ``MultiSyncCollector``: every worker steps a contiguous slice of
     the part's episodes as one batch, seeded with the same per-episode seeds as in one process."""
     seeds = [episode_seeds(seed, task.task_id, part, i) for i in range(n)]
     slices = split_batch(n, workers)
     collector = make_multi_collector(
-        [functools.partial(_seeded_env, suite, task, [seeds[i][0] for i in rows]) for rows in slices],
+        [functools.partial(_seeded_env, suite, task, [seeds[i][0] for i in rows], start) for rows in slices],
         policy_factories=[functools.partial(_NoisyExpertFromFirstStep, suite, task, noise if part == "episodes" else 0.0,
                                             [seeds[i][1] for i in rows]) for rows in slices],
         frames_per_batch=[len(rows) * length for rows in slices], total_frames=n * length,
@@ -171,15 +177,16 @@ def _collect_part_multi(suite: Suite, task: Task, part: str, n: int, noise: floa
 
 
 def _collect_part(suite: Suite, task: Task, part: str, n: int, noise: float, seed: int,
-                  length: int, collector_workers: int = 1) -> TensorDictBase:
+                  length: int, collector_workers: int = 1, episode_starts: str = "task") -> TensorDictBase:
+    start = episode_starts if part == "episodes" else "task"  # demos start where the task does
     if collector_workers > 1:
-        return _collect_part_multi(suite, task, part, n, noise, seed, length, collector_workers)
+        return _collect_part_multi(suite, task, part, n, noise, seed, length, collector_workers, start)
     rollouts, env = [], None
     batch = BATCH if suite.vectorized else 1
     for first in range(0, n, batch):
         index = range(first, min(n, first + batch))
         if env is None or (suite.vectorized and env.batch_size[0] != len(index)):
-            env = suite.make_env(task, num_envs=len(index)) if suite.vectorized else suite.make_env(task)
+            env = _make_env(suite, task, len(index) if suite.vectorized else None, start)
         seeds = [episode_seeds(seed, task.task_id, part, i) for i in index]
         seed_episodes(env, [env_seed for env_seed, _ in seeds])
         policy = NoisyPolicy(suite.make_expert(task), noise if part == "episodes" else 0.0,
@@ -197,7 +204,7 @@ def _collect_task(job: dict) -> int:
     for part, n in job["parts"].items():
         _check_space(job["root"], job["bytes"][part])
         td = _collect_part(job["suite"], job["task"], part, n, job["noise"], job["seed"], job["length"],
-                           job["collector_workers"])
+                           job["collector_workers"], job["episode_starts"])
         write_task(job["root"], part, job["task"].name, td)
         steps += td.numel()
     return steps
@@ -249,9 +256,11 @@ def _run_jobs(jobs: list[dict], workers: int, bar: tqdm) -> int:
 # --------------------------------------------------------------------------------- the collection
 
 def _settings(suite: Suite, suite_kwargs: dict, tasks: list[Task], task_names, episodes: int,
-              demos: int, noise: float, seed: int) -> dict:
+              demos: int, noise: float, seed: int, episode_starts: str = "task") -> dict:
     meta = {"format_version": FORMAT_VERSION, "suite": suite.name, "suite_kwargs": suite_kwargs,
             "episodes": episodes, "demos": demos, "noise": noise, "seed": seed,
+            # only where not the default, so datasets collected before the option read back alike
+            **({} if episode_starts == "task" else {"episode_starts": episode_starts}),
             "obs_dim": suite.obs_dim, "act_dim": suite.act_dim,
             "episode_length": suite.max_episode_steps, "task_names": task_names,
             "tasks": [{"task_id": t.task_id, "name": t.name, "split": t.split} for t in tasks]}
@@ -288,7 +297,7 @@ def _prepare(root: Path, meta: dict, overwrite: bool) -> None:
 def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, noise: float = 0.1,
             workers: int = 1, *, tasks: Sequence[str | int] | None = None, seed: int = 0,
             suite_kwargs: dict | None = None, overwrite: bool = False, report: bool = False,
-            progress: bool = True, collector_workers: int = 1) -> dict:
+            progress: bool = True, collector_workers: int = 1, episode_starts: str = "task") -> dict:
     """Collects (or finishes) an expert dataset; what the command line runs.
 
     Args:
@@ -308,6 +317,10 @@ def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, 
         collector_workers: processes stepping the episodes of one task part together (TorchRL's
             ``MultiSyncCollector``, each worker a contiguous slice of them as one batch; a
             vectorized suite; not with ``workers > 1``); the same data as in one process.
+        episode_starts: where the noisy episodes start, one of the suite's
+            :attr:`~torchrl_hdt.envs.suite.Suite.starts`: ``"task"`` (the task's start, the paper's
+            data) or, on PointMaze, ``"any"`` (a free cell drawn per episode; the demos keep the
+            task's start).
 
     Returns:
         ``{"steps": env steps collected now, "seconds": ..., "steps_per_s": ..., "tasks": names of
@@ -331,10 +344,12 @@ def collect(suite: str | Suite, out: str | Path, episodes: int, demos: int = 1, 
         raise ValueError(f"collector_workers must be >= 1, and 1 unless workers is 1 and the suite is vectorized, "
                          f"got collector_workers={collector_workers}, workers={workers}, suite "
                          f"{suite.name!r} vectorized={suite.vectorized}")
+    if episode_starts not in suite.starts:
+        raise ValueError(f"episode_starts must be one of {suite.starts} on suite {suite.name!r}, got {episode_starts!r}")
     chosen = sorted({suite.task(t) for t in tasks} if tasks else suite.tasks, key=lambda t: t.task_id)
     task_names = [t.name for t in chosen] if tasks else None
     root = Path(out)
-    meta = _settings(suite, suite_kwargs, chosen, task_names, episodes, demos, noise, seed)
+    meta = _settings(suite, suite_kwargs, chosen, task_names, episodes, demos, noise, seed, episode_starts)
     with lock_directory(root, "dataset directory"):
         return _collect(suite, root, meta, chosen, overwrite, workers, report, progress, collector_workers)
 
@@ -357,6 +372,7 @@ def _collect(suite: Suite, root: Path, meta: dict, chosen: list[Task], overwrite
         parts = {p: n for p, n in wanted.items() if not (root / p / task.name).is_dir()}
         if parts:
             jobs.append({"suite": suite, "task": task, "parts": parts, "noise": meta["noise"], "seed": meta["seed"],
+                         "episode_starts": meta.get("episode_starts", "task"),
                          "length": length, "root": str(root), "collector_workers": collector_workers,
                          "bytes": {p: part_bytes(n, length, suite.obs_dim, suite.act_dim) for p, n in parts.items()}})
     total = sum(sum(job["parts"].values()) for job in jobs)
@@ -448,6 +464,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
                         help='suite constructor kwargs as JSON, e.g. \'{"goal_observable": false}\'')
     parser.add_argument("--overwrite", action="store_true", help="discard an existing dataset in --out")
     parser.add_argument("--report", action="store_true", help="write report.md and report.json")
+    parser.add_argument("--episode-starts", default="task",
+                        help="where the noisy episodes start: task (the task's start) or, on PointMaze, any "
+                             "(a free cell per episode)")
     args = parser.parse_args(argv)
     suite_kwargs = dict(args.suite_kwargs)
     if args.max_episode_steps is not None:
@@ -455,7 +474,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     summary = collect(args.suite, args.out, args.episodes, args.demos, args.noise, args.workers,
                       tasks=args.tasks.split(",") if args.tasks else None, seed=args.seed,
                       suite_kwargs=suite_kwargs, overwrite=args.overwrite, report=args.report,
-                      collector_workers=args.collector_workers)
+                      collector_workers=args.collector_workers, episode_starts=args.episode_starts)
     print(f"collected {summary['steps']} steps of {len(summary['tasks'])} task(s) in "
           f"{summary['seconds']:.1f} s ({summary['steps_per_s']:.0f} steps/s); "
           f"dataset: {ExpertDataset(args.out)}")

@@ -86,14 +86,17 @@ def cell_to_xy(cell: Sequence[int], maze_map: list[list[int]] = MEDIUM_MAZE) -> 
 class PointMazeTaskWrapper(gym.Wrapper):
     """Pins a PointMaze env to one task and flattens its observation for TorchRL.
 
-    Every reset (also those TorchRL issues) places the ball in ``start`` and the goal in ``goal``.
+    Every reset (also those TorchRL issues) places the ball in ``start`` and the goal in ``goal``;
+    with ``start=None`` the ball's cell is drawn anew at every reset, uniformly among the free cells
+    other than the goal's, from a generator seeded by the resets that pass a seed (the episodes
+    stay reproducible from their seeds).
     Observations become a dict of float32 arrays: ``"observation"`` = (x, y, vx, vy) followed by the
     goal (x, y) when ``goal_observable``, and ``"expert_observation"`` = (x, y, vx, vy, goal_x,
     goal_y); ``info`` holds only ``"success"`` (bool ``[1]``: the sparse reward is positive).
 
     Args:
         env: a gymnasium-robotics PointMaze env.
-        start: start cell ``(row, column)``.
+        start: start cell ``(row, column)``, or ``None``: any free cell but the goal's.
         goal: goal cell ``(row, column)``.
         goal_observable: whether ``"observation"`` contains the goal.
 
@@ -105,10 +108,13 @@ class PointMazeTaskWrapper(gym.Wrapper):
         ((6,), dtype('float32'), array([False]))
     """
 
-    def __init__(self, env: gym.Env, start: Sequence[int], goal: Sequence[int],
+    def __init__(self, env: gym.Env, start: Sequence[int] | None, goal: Sequence[int],
                  goal_observable: bool = True):
         super().__init__(env)
-        self._options = {"reset_cell": np.asarray(start), "goal_cell": np.asarray(goal)}
+        self._options = {"reset_cell": None if start is None else np.asarray(start), "goal_cell": np.asarray(goal)}
+        free = np.argwhere(np.asarray(env.unwrapped.maze.maze_map) == 0)
+        self._start_cells = free[(free != np.asarray(goal)).any(-1)]
+        self._start_rng = np.random.default_rng(0)
         self.goal_observable = goal_observable
         obs_dim = 6 if goal_observable else 4
         self.observation_space = gym.spaces.Dict({
@@ -122,7 +128,12 @@ class PointMazeTaskWrapper(gym.Wrapper):
                 "expert_observation": expert_obs}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        obs, info = self.env.reset(seed=seed, options=self._options)
+        options = self._options
+        if options["reset_cell"] is None:
+            if seed is not None:
+                self._start_rng = np.random.default_rng(seed)
+            options = {**options, "reset_cell": self._start_cells[self._start_rng.integers(len(self._start_cells))]}
+        obs, info = self.env.reset(seed=seed, options=options)
         return self._obs(obs), {"success": np.array([info["success"]])}
 
     def step(self, action):
@@ -241,6 +252,7 @@ class PointMazeSuite(Suite):
     name = "pointmaze"
     act_dim = 2
     vectorized = True
+    starts = ("task", "any")
 
     def __init__(self, goal_observable: bool = True, max_episode_steps: int = 300):
         if not isinstance(goal_observable, bool):
@@ -273,7 +285,8 @@ class PointMazeSuite(Suite):
 
     def make_env(self, task: int | str | Task, seed: int | None = None, num_envs: int | None = None,
                  max_episode_steps: int | None = None, goal_observable: bool | None = None,
-                 render_mode: str | None = None, render_size: int = 240, **kwargs: Any) -> TransformedEnv:
+                 render_mode: str | None = None, render_size: int = 240, start: str = "task",
+                 **kwargs: Any) -> TransformedEnv:
         """A TorchRL env of one task (see the module docstring for its keys).
 
         Args:
@@ -286,9 +299,15 @@ class PointMazeSuite(Suite):
             render_mode: gymnasium's ``render_mode`` (``"rgb_array"`` for videos, see
                 :mod:`torchrl_hdt.record.videos`; MuJoCo renders headless with ``MUJOCO_GL=egl``).
             render_size: width and height of the rendered frames.
+            start: ``"task"``, the task's start cell, or ``"any"``: a free cell other than the
+                goal's, drawn at every reset (expert data from many starts to the task's goal,
+                ``data.episode_starts``).
             **kwargs: forwarded to ``GymWrapper`` (e.g. ``device``).
         """
-        start, goal = self._cells(task)
+        if start not in self.starts:
+            raise ValueError(f"start must be one of {self.starts}, got {start!r}")
+        start_cell, goal = self._cells(task)
+        start = start_cell if start == "task" else None
         steps = self.max_episode_steps if max_episode_steps is None else max_episode_steps
         observable = self.goal_observable if goal_observable is None else goal_observable
         factory = functools.partial(_make_gym, start, goal, observable, steps, render_mode, render_size)

@@ -72,6 +72,9 @@ class Suite(abc.ABC):
     #: whether ``make_env(task, num_envs=N)`` gives a batch ``[N]`` that :func:`seed_episodes` seeds
     #: env by env (suites built on :func:`wrap_gym`); otherwise batches are TorchRL ``SerialEnv`` s
     vectorized: bool = False
+    #: where training episodes may start (``make_env(..., start=...)``): ``"task"``, the task's own
+    #: start; PointMaze also offers ``"any"`` (a free cell drawn at every reset)
+    starts: tuple[str, ...] = ("task",)
     obs_dim: int
     act_dim: int
     max_episode_steps: int

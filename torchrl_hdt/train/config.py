@@ -122,6 +122,11 @@ class DataConfig(_Group):
     episodes_per_task: int = 1000  #: noisy expert episodes per training task (PointMaze: 100)
     demos_per_task: int = 1
     expert_noise: float = 0.1
+    #: where the noisy training episodes start: "task" (the task's start cell, the paper's data) or
+    #: "any" (PointMaze: a free cell drawn per episode, the task's goal kept; its demos keep the
+    #: task's start): the DT then learns to reach a goal from every cell, as unseen tasks from other
+    #: start cells need
+    episode_starts: Literal["task", "any"] = "task"
 
     def _rules(self):
         self._at_least(1, "episodes_per_task", "demos_per_task")
