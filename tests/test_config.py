@@ -120,3 +120,14 @@ def test_ml45_cpu_preset_is_the_small_one_with_more_dt_and_meta_il_updates():
     back = {k: getattr(small.lfo, k) for k in ("iterations", "updates_per_iteration", "lr", "imitate_exploration")}
     assert ml45.replace(offline={"pretrain_iterations": small.offline.pretrain_iterations},
                         il={"iterations": small.il.iterations}, lfo=back) == small
+
+
+def test_data_settings_are_collects_arguments():
+    import inspect
+
+    from torchrl_hdt.data.collect import collect
+
+    data = PipelineConfig().replace(data=dict(episodes_per_task=7, expert_noise=0.3, episode_starts="any")).data
+    kwargs = data.collect_kwargs()
+    assert set(kwargs) <= set(inspect.signature(collect).parameters)
+    assert kwargs == dict(episodes=7, demos=1, noise=0.3, episode_starts="any")

@@ -71,9 +71,8 @@ def expert_data(suite_name: str, cfg: PipelineConfig, data_dir: str | Path, work
     tasks held out), shared by every method that is not DT-based."""
     suite_kwargs = dict(suite_kwargs or {})
     suite = get_suite(suite_name, **suite_kwargs)
-    collect(suite_name, data_dir, episodes=cfg.data.episodes_per_task, demos=cfg.data.demos_per_task,
-            noise=cfg.data.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
-            suite_kwargs=suite_kwargs, episode_starts=cfg.data.episode_starts)
+    collect(suite_name, data_dir, workers=workers, seed=seed, report=True, progress=progress,
+            suite_kwargs=suite_kwargs, **cfg.data.collect_kwargs())
     dataset = ExpertDataset(data_dir)
     dataset.verify(hashes=True)
     splits = task_splits(suite, cfg.data.validation_tasks, n_train=cfg.data.offline_tasks)

@@ -128,6 +128,11 @@ class DataConfig(_Group):
     #: start cells need
     episode_starts: Literal["task", "any"] = "task"
 
+    def collect_kwargs(self) -> dict:
+        """These settings as :func:`~torchrl_hdt.data.collect.collect`'s arguments."""
+        return dict(episodes=self.episodes_per_task, demos=self.demos_per_task, noise=self.expert_noise,
+                    episode_starts=self.episode_starts)
+
     def _rules(self):
         self._at_least(1, "episodes_per_task", "demos_per_task")
         self._at_least(0, "offline_tasks")

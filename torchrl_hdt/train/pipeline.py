@@ -189,9 +189,8 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     if isinstance(logger, str):  # rank 0 logs for the group
         logger = resolve_logger(logger, run_dir, "logs", hparams=cfg) if is_main() else None
     if is_main():
-        collect(suite_name, data_dir, episodes=cfg.data.episodes_per_task, demos=cfg.data.demos_per_task,
-                noise=cfg.data.expert_noise, workers=workers, seed=seed, report=True, progress=progress,
-                suite_kwargs=suite_kwargs, episode_starts=cfg.data.episode_starts)
+        collect(suite_name, data_dir, workers=workers, seed=seed, report=True, progress=progress,
+                suite_kwargs=suite_kwargs, **cfg.data.collect_kwargs())
     barrier()
     dataset = ExpertDataset(data_dir)
     dataset.verify(hashes=is_main())  # every byte trained on or adapted from is the one collected
