@@ -368,9 +368,10 @@ def test_episode_starts_any_moves_the_episodes_not_the_demos(tmp_path):
     pytest.importorskip("torchrl_hdt.envs.pointmaze")
     args = dict(episodes=6, demos=1, tasks=["s3_3-g1_1"], suite_kwargs={"max_episode_steps": 5}, progress=False)
     collect("pointmaze", tmp_path / "task", **args)
-    collect("pointmaze", tmp_path / "any", episode_starts="any", **args)
+    collect("pointmaze", tmp_path / "any", episode_starts="any", report=True, **args)
     task, any_ = ExpertDataset(tmp_path / "task"), ExpertDataset(tmp_path / "any")
     assert "episode_starts" not in task.meta and any_.meta["episode_starts"] == "any"
+    assert "from any free cell" in (tmp_path / "any" / "report.md").read_text()
     near = lambda xy: ((xy - torch.tensor([-0.5, 0.5])).abs() <= 0.25 + 1e-5).all(-1)  # cell (3, 3)
     assert near(task.episodes("s3_3-g1_1")["observation"][:, 0, :2]).all()
     assert near(any_.episodes("s3_3-g1_1")["observation"][:, 0, :2]).sum() <= 1

@@ -431,7 +431,8 @@ def write_report(dataset: ExpertDataset, suite: Suite) -> dict:
 
     m = dataset.meta
     lines = [f"# Expert dataset report: {m['suite']}", "",
-             f"{m['episodes']} noisy episodes (noise std {m['noise']}) per training task, "
+             f"{m['episodes']} noisy episodes (noise std {m['noise']}) per training task"
+             + (" from any free cell to its goal, " if m.get("episode_starts") == "any" else ", ") +
              f"{m['demos']} demo(s) per task, episode length {m['episode_length']}, seed {m['seed']}, "
              f"suite kwargs {m['suite_kwargs']}. Success: the suite's paper criterion.", "",
              "| summary | value |", "| --- | --- |",
