@@ -20,7 +20,7 @@ def make(seed=0):
     return net, opt, gen
 
 
-def run(directory, iterations=7, fail_at=None, interval=2, made_from=None, logger=None):
+def run(directory, iterations=7, fail_at=None, interval=2, made_from=None):
     net, opt, gen = make()
     calls = []
 
@@ -35,7 +35,7 @@ def run(directory, iterations=7, fail_at=None, interval=2, made_from=None, logge
         calls.append(it)
         return {"loss": loss.item(), "extra": [it]}
 
-    stage = Stage("fit", directory, iterations, interval, progress=False, made_from=made_from, logger=logger)
+    stage = Stage("fit", directory, iterations, interval, progress=False, made_from=made_from)
     out = stage.run({"net": net, "opt": opt, "gen": GeneratorState(gen)}, step)
     return net, out, calls
 
@@ -50,22 +50,6 @@ def test_resume_equals_uninterrupted(tmp_path, fail_at):
     for p, q in zip(ref.parameters(), net.parameters()):
         assert torch.equal(p, q)
     assert [h["loss"] for h in out["history"]] == [h["loss"] for h in ref_out["history"]]
-
-
-@pytest.mark.parametrize("same_logger", [True, False])
-def test_a_resumed_stage_logs_every_step_once(tmp_path, same_logger):
-    """Step 4 was logged before the crash in step 5, after the checkpoint at 4: resumed (in the same
-    process, the CSV file still open, or a new one) it is logged once, as uninterrupted."""
-    from torchrl_hdt.record.loggers import make_logger
-
-    csv = lambda root: (root / "logs" / "scalars" / "fit" / "loss.csv").read_text()
-    run(tmp_path / "a", logger=make_logger("csv", tmp_path / "a"))
-    logger = make_logger("csv", tmp_path / "b")
-    with pytest.raises(Boom):
-        run(tmp_path / "b", fail_at=5, logger=logger)
-    assert [row.split(",")[0] for row in csv(tmp_path / "b").split()] == ["0", "1", "2", "3", "4"]
-    run(tmp_path / "b", logger=logger if same_logger else make_logger("csv", tmp_path / "b"))
-    assert csv(tmp_path / "b") == csv(tmp_path / "a")
 
 
 def test_finished_stage_is_a_noop_and_loads_the_final_state(tmp_path):

@@ -45,9 +45,7 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl.record.loggers.csv import CSVLogger
 from torchrl.record.loggers.mlflow import MLFlowLogger
 
-from torchrl_hdt.io import atomic_path
-
-__all__ = ["LOGGERS", "make_logger", "resolve_logger", "flat_hparams", "log_hparams", "forget_scalars"]
+__all__ = ["LOGGERS", "make_logger", "resolve_logger", "flat_hparams", "log_hparams"]
 
 LOGGERS = ("csv", "tensorboard", "wandb", "mlflow")
 _EXTRAS = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}  # the module each one imports
@@ -90,43 +88,6 @@ def resolve_logger(logger: Logger | str | None, log_dir: str | Path, exp_name: s
     if hparams is not None:
         log_hparams(logger, hparams)
     return logger
-
-
-def forget_scalars(logger: Logger | None, prefix: str, from_step: int) -> int:
-    """Drops the scalars ``<prefix>/*`` a CSV logger holds at steps ``>= from_step``: a stage
-    resumed from a checkpoint at ``from_step`` logs those steps again, and without this its CSV
-    files would hold them twice (a loss curve doubling back). Other loggers keep what they were
-    sent (TensorBoard and W&B plot the later value of a repeated step). Returns the rows dropped.
-
-    Examples:
-        >>> import tempfile
-        >>> logger = make_logger("csv", tempfile.mkdtemp(), "logs")
-        >>> for step in range(4):
-        ...     logger.log_scalar("pretrain/loss", 1.0 / (step + 1), step=step)
-        >>> forget_scalars(logger, "pretrain", 2)  # resumed at step 2
-        2
-        >>> logger.log_scalar("pretrain/loss", 0.25, step=2)
-        >>> (Path(logger.experiment.log_dir) / "scalars" / "pretrain" / "loss.csv").read_text().split()
-        ['0,1.0', '1,0.5', '2,0.25']
-    """
-    if not isinstance(logger, CSVLogger):
-        return 0
-    experiment = logger.experiment
-    directory = Path(experiment.log_dir) / "scalars" / prefix
-    dropped = 0
-    for path in sorted(directory.glob("*.csv")):
-        handle = experiment.files.pop(str(path), None)
-        if handle is not None:  # reopened on the next write, after the file is replaced
-            handle.close()
-        rows = path.read_text().splitlines(keepends=True)
-        kept = [row for row in rows if int(row.split(",", 1)[0]) < from_step]
-        if len(kept) < len(rows):
-            with atomic_path(path) as tmp:
-                tmp.write_text("".join(kept))
-            dropped += len(rows) - len(kept)
-        name = f"{prefix}/{path.stem}"
-        experiment.scalars[name] = [(step, v) for step, v in experiment.scalars.get(name, []) if step < from_step]
-    return dropped
 
 
 def flat_hparams(cfg: Any, prefix: str = "") -> dict[str, Any]:

@@ -27,8 +27,7 @@ function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed numbe
   are left out of checkpoint keys so that asking for more extends a stage): a checkpoint made
   from other values is refused, never resumed or read back (``None``, and checkpoints written
   before it was kept, are not checked; a resume stating nothing keeps the record's);
-* a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``; a
-  resumed stage first drops the CSV rows it logged after its checkpoint, so no step is logged twice;
+* a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``;
 * Ctrl-C raises a ``KeyboardInterrupt`` whose message says which stage stopped where;
 * ``writer=False`` (data-parallel ranks other than 0) reads rank 0's checkpoints and writes none.
 """
@@ -44,7 +43,6 @@ from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAd
 from tqdm.auto import tqdm
 
 from torchrl_hdt.io import atomic_path, remove_stale
-from torchrl_hdt.record.loggers import forget_scalars
 
 __all__ = ["Stage", "GeneratorState"]
 
@@ -229,7 +227,6 @@ class Stage:
                 raise ValueError(f"{self.path} holds {start} iterations of {self.name}, more than the "
                                  f"{self.iterations} asked for; use another directory or delete it")
             log.info("%s: resuming from iteration %d/%d (%s)", self.name, start, self.iterations, self.path)
-            forget_scalars(self.logger, self.name, start)  # logged after the checkpoint: logged again below
         resumed_from = start
         if start >= self.iterations:
             return {"iteration": start, "resumed_from": resumed_from, "history": history, "seconds": spent}
