@@ -20,7 +20,7 @@ def make(seed=0):
     return net, opt, gen
 
 
-def run(directory, iterations=7, fail_at=None, interval=2, made_from=None):
+def run(directory, iterations=7, fail_at=None, interval=2, made_from=None, logger=None):
     net, opt, gen = make()
     calls = []
 
@@ -35,7 +35,7 @@ def run(directory, iterations=7, fail_at=None, interval=2, made_from=None):
         calls.append(it)
         return {"loss": loss.item(), "extra": [it]}
 
-    stage = Stage("fit", directory, iterations, interval, progress=False, made_from=made_from)
+    stage = Stage("fit", directory, iterations, interval, progress=False, made_from=made_from, logger=logger)
     out = stage.run({"net": net, "opt": opt, "gen": GeneratorState(gen)}, step)
     return net, out, calls
 
@@ -50,6 +50,24 @@ def test_resume_equals_uninterrupted(tmp_path, fail_at):
     for p, q in zip(ref.parameters(), net.parameters()):
         assert torch.equal(p, q)
     assert [h["loss"] for h in out["history"]] == [h["loss"] for h in ref_out["history"]]
+
+
+@pytest.mark.parametrize("same_logger", [True, False])
+def test_a_resumed_stage_logs_every_step_once(tmp_path, same_logger):
+    """Step 4 ran after the checkpoint at 4 and before the crash in step 5; resumed (with the
+    CSV file still open in the same logger, or by a new one) the log is the uninterrupted run's."""
+    from torchrl_hdt.record.loggers import make_logger
+
+    csv = lambda root: (root / "logs" / "scalars" / "fit" / "loss.csv").read_text()  # noqa: E731
+    run(tmp_path / "a", logger=make_logger("csv", tmp_path / "a"))
+    steps = [row.split(",")[0] for row in csv(tmp_path / "a").split()]
+    assert steps == [str(i) for i in range(7)]
+    logger = make_logger("csv", tmp_path / "b")
+    with pytest.raises(Boom):
+        run(tmp_path / "b", fail_at=5, logger=logger)
+    assert [row.split(",")[0] for row in csv(tmp_path / "b").split()] == ["0", "1", "2", "3"]  # the checkpoint's
+    run(tmp_path / "b", logger=logger if same_logger else make_logger("csv", tmp_path / "b"))
+    assert csv(tmp_path / "b") == csv(tmp_path / "a")
 
 
 def test_finished_stage_is_a_noop_and_loads_the_final_state(tmp_path):

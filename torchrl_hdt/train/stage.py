@@ -27,7 +27,10 @@ function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed numbe
   are left out of checkpoint keys so that asking for more extends a stage): a checkpoint made
   from other values is refused, never resumed or read back (``None``, and checkpoints written
   before it was kept, are not checked; a resume stating nothing keeps the record's);
-* a tqdm progress bar, and metrics to a TorchRL logger (``log_scalar``) under ``<name>/``;
+* a tqdm progress bar (each iteration's metrics at once), and metrics to a TorchRL logger
+  (``log_scalar``) under ``<name>/``, sent when their iteration is checkpointed: the logger holds
+  exactly the iterations the checkpoint does, so a resumed stage logs every step once, whatever
+  the logger (a CSV file, TensorBoard, W&B), and no log is ever rewritten;
 * Ctrl-C raises a ``KeyboardInterrupt`` whose message says which stage stopped where;
 * ``writer=False`` (data-parallel ranks other than 0) reads rank 0's checkpoints and writes none.
 """
@@ -93,7 +96,8 @@ class Stage:
         directory: where the checkpoint goes.
         iterations: total number of iterations.
         interval: checkpoint every ``interval`` iterations.
-        logger: optional TorchRL logger (``CSVLogger``, ...).
+        logger: optional TorchRL logger (``CSVLogger``, ...): gets every iteration's numbers
+            when that iteration is checkpointed (at most ``interval`` iterations after it ran).
         progress: show a tqdm progress bar.
         writer: write checkpoints (``False`` on the data-parallel ranks other than 0, which
             read rank 0's).
@@ -160,6 +164,12 @@ class Stage:
         record = _Record(iteration, iteration >= self.iterations, history, seconds, self.made_from)
         with atomic_path(self.path, previous=self.previous) as tmp:
             self._checkpoint(record, state).save(tmp)
+
+    def _log(self, rows: list) -> None:
+        if self.logger is not None:
+            for it, scalars in rows:
+                for k, v in scalars.items():
+                    self.logger.log_scalar(f"{self.name}/{k}", v, step=it)
 
     def _damaged(self, reason: str) -> ValueError:
         return ValueError(f"checkpoint {self.path} of stage {self.name!r} is damaged ({reason}); restart "
@@ -233,14 +243,13 @@ class Stage:
         bar = tqdm(total=self.iterations, initial=start, desc=self.name, disable=not self.progress,
                    dynamic_ncols=True, leave=True)
         tic, saved, recorded = time.perf_counter(), start, spent
+        unlogged = []  # (iteration, scalars) run since the last checkpoint
         try:
             for it in range(start, self.iterations):
                 metrics = dict(step(it))
                 history.append(metrics)
                 scalars = {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}
-                if self.logger is not None:
-                    for k, v in scalars.items():
-                        self.logger.log_scalar(f"{self.name}/{k}", v, step=it)
+                unlogged.append((it, scalars))
                 bar.set_postfix({k: f"{v:.4g}" for k, v in list(scalars.items())[:4]}, refresh=False)
                 bar.update(1)
                 if (it + 1) % self.interval == 0 or it + 1 == self.iterations:
@@ -248,6 +257,8 @@ class Stage:
                     recorded = None if spent is None else spent + time.perf_counter() - tic
                     self._save(state, it + 1, history, recorded)
                     saved = it + 1
+                    self._log(unlogged)  # after the save: a resume redoes (and logs) only what it lacks
+                    unlogged = []
         except KeyboardInterrupt:  # say where: the message of the command's one line
             raise KeyboardInterrupt(f"stage {self.name} stopped in iteration {it + 1} of {self.iterations} "
                                     f"(checkpointed: {saved} iterations, {self.path})") from None
