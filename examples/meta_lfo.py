@@ -25,7 +25,6 @@ import torch
 
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.lock import lock_directory
-from torchrl_hdt.record.loggers import resolve_logger
 from torchrl_hdt.train.distributed import is_main
 from torchrl_hdt.train.pipeline import adaptation_tasks, example_config, print_help, run_main, run_offline, suite_kwargs
 from torchrl_hdt.train.results import print_table, save_plot, save_results, task_rows
@@ -59,18 +58,17 @@ def main(argv: list[str] | None = None) -> None:
     kwargs = suite_kwargs(args)
     tasks = adaptation_tasks(get_suite(args.suite, **kwargs), cfg, args.tasks)
     with lock_directory(run_dir, "run directory"):  # one process per run directory
-        # log.logger: csv (default), tensorboard, wandb or mlflow; rank 0 logs for a torchrun group
-        logger = resolve_logger(cfg.log.logger, run_dir, "logs", hparams=cfg) if is_main() else None
-
+        # log.logger (csv, tensorboard, wandb, mlflow): each stage logs beside its checkpoints
+        # (checkpoints/*/logs, adapt*/*/logs); rank 0 logs for a torchrun group
         # 1-3. expert data, DT pre-training (Algorithm 3), hypernetwork training (Algorithm 1)
         off = run_offline(args.suite, cfg, run_dir, args.data_dir or run_dir / "data", args.workers,
-                          args.seed, logger, train_hypernet=args.init == "hypernet", suite_kwargs=kwargs)
+                          args.seed, cfg.log.logger, train_hypernet=args.init == "hypernet", suite_kwargs=kwargs)
         log.info("%s | %s | model %s", off.suite, off.dataset, cfg.model_name)
 
         # 4. meta-LfO (Algorithm 2) on every task, from its demonstration WITHOUT actions
         adapt_dir = adaptation_dir(run_dir / "adapt", off, cfg, "meta-lfo", args.init)  # one per setting
         rows = task_rows(run_adaptation(off, cfg, "meta-lfo", tasks, args.seeds, adapt_dir, init=args.init,
-                                        logger=logger, videos=cfg.log.videos))
+                                        logger=cfg.log.logger, videos=cfg.log.videos))
 
         if not is_main():  # under torchrun: rank 0 writes the table and the files
             return

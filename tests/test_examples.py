@@ -33,7 +33,10 @@ def test_meta_lfo_end_to_end(lfo_run):
     assert len(task["seeds"][0]["curve"]) == 2  # tiny preset: 2 meta-LfO iterations
     assert (run_dir / "success_vs_episodes.png").stat().st_size > 10_000
     assert (run_dir / "data" / "report.md").exists()
-    assert list((run_dir / "logs").rglob("*.csv"))
+    # CSV logs beside each stage's checkpoints: the DT's, the hypernetwork's, the adaptation's
+    for curve in ("checkpoints/pretrain-*/logs/scalars/pretrain/loss.csv",
+                  "checkpoints/hypernet-*/logs/scalars/hypernet/loss.csv", "adapt/*/logs/scalars/meta_lfo-*/loss.csv"):
+        assert list(run_dir.glob(curve)), curve
 
 
 def test_rerun_is_a_noop_and_reproduces_the_table(lfo_run):

@@ -114,6 +114,12 @@ def test_a_changed_offline_setting_never_reuses_a_checkpoint(tmp_path):
     for a, b in zip(again.backbone.parameters(), changed.backbone.parameters()):
         assert a.shape == b.shape
     assert any(not torch.equal(a, b) for a, b in zip(again.backbone.parameters(), changed.backbone.parameters()))
+    # every model logs beside its checkpoint, each step once (the rerun that read it back logged nothing)
+    assert not (tmp_path / "logs").exists()
+    for stage, n in (("pretrain", cfg.offline.pretrain_iterations), ("hypernet", cfg.offline.hypernet_iterations)):
+        curves = sorted((tmp_path / "checkpoints").glob(f"{stage}-*/logs/scalars/{stage}/loss.csv"))
+        assert len(curves) == 3  # the first, the changed lr and the other episode length
+        assert all([row.split(",")[0] for row in c.read_text().split()] == [str(i) for i in range(n)] for c in curves)
 
 
 def test_the_offline_models_are_their_seeds_whatever_drew_random_numbers_before(tmp_path):

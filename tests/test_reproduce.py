@@ -56,6 +56,14 @@ def test_every_method_and_rule_gets_a_row(run):
     for errors in probe.values():
         assert {"train_loo", "validation", "test", "new-starts"} <= set(errors)
         assert all(errors[g] >= 0 for g in ("train_loo", "test", "new-starts"))
+    root = run_dir / "pointmaze-goal-observable-tiny"  # no logger shared by models or methods:
+    assert not (root / "logs").exists()  # every stage logs beside its checkpoint, under its own name
+    for directory in [*(root / "checkpoints").iterdir(), *(root / "adapt").iterdir()]:
+        stages = {p.name.removesuffix(".pt") for p in directory.rglob("*.pt")
+                  if not p.name.endswith(".prev.pt") and not p.name.startswith("frames-")}
+        if stages:  # the no-FT directories train nothing
+            assert {p.name for p in (directory / "logs" / "scalars").iterdir()} == stages, directory.name
+    assert any((root / "adapt").glob("meta-lfo-*/logs/scalars/meta_lfo-*/loss.csv"))
     table = (out / "table.md").read_text()
     assert "| HDT | reward |" in table and "Test meta-LfO" in table and "Validation" not in table
     assert "Goal probe" in table and "| generated adapters |" in table

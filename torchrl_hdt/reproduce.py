@@ -62,7 +62,6 @@ from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.precision import machine_summary
 from torchrl_hdt.presets import count_parameters
-from torchrl_hdt.record.loggers import make_logger
 from torchrl_hdt.train.adapt import demo_without_actions, prepare_adaptation
 from torchrl_hdt.train.comparison import IDENTITY, SETTINGS, update_comparison
 from torchrl_hdt.train.compose import compose_pipeline
@@ -289,7 +288,9 @@ def _compare(args, p: Plan) -> dict:
     split_of = {t.name: s for s, ts in splits.items() for t in ts}
     name = root.name
     out = root / f"results-{args.split}"
-    logger = make_logger(base.log.logger, root, "logs")  # log.logger=tensorboard|wandb|mlflow
+    # log.logger=csv|tensorboard|wandb|mlflow: a kind, so every model's stages log beside their
+    # checkpoints and every adaptation directory in its own logs/ (methods never share a curve)
+    logger = base.log.logger
     progress = not args.quiet
     rows, raw = [], {}
     timing, offline_seconds, train_evaluated = {}, {}, {}

@@ -26,6 +26,7 @@ from torchrl_hdt.data.dataset import ExpertDataset, compute_stats
 from torchrl_hdt.device import resolve_device
 from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.envs.suite import Suite, get_suite
+from torchrl_hdt.record.loggers import resolve_logger
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.protocol import settings_key, task_splits
 from torchrl_hdt.train.stage import Stage
@@ -95,13 +96,15 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     """Collects (or resumes) and verifies the expert data, then trains (or resumes) the baseline
     ``spec`` (default: the preset named ``cfg.model``, see
     :data:`~torchrl_hdt.baselines.specs.BASELINE_PRESETS`) on the training tasks' transitions (see
-    the module docstring)."""
+    the module docstring). ``logger``: a TorchRL logger, ``None`` or a kind, then built in the
+    checkpoint's directory (``<run_dir>/checkpoints/<algorithm>-<key>/logs``)."""
     spec = get_baseline_preset(cfg.model) if spec is None else spec
     device = resolve_device(cfg.device)  # an absent GPU is refused before any work
     suite, dataset, splits, train, meta = expert_data(suite_name, cfg, data_dir, workers, seed, progress, suite_kwargs)
     key = baseline_key(spec, meta, train, seed)
     directory = Path(run_dir) / "checkpoints" / f"{spec.algorithm}-{key}"
     stats = training_stats(directory, dataset, train)
+    logger = resolve_logger(logger, directory, "logs", hparams=cfg)  # a kind: beside the checkpoint
     torch.manual_seed(seed)  # the initial weights are the seed's, whatever drew random numbers before
     agent = Agent(spec, suite.obs_dim, suite.act_dim, stats, device)
     buffer = transition_buffer(torch.cat([episode_transitions(dataset.episodes(t).to_tensordict()) for t in train]),

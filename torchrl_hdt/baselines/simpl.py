@@ -52,6 +52,7 @@ from torchrl_hdt.baselines.simpl_specs import SimplSpec, get_simpl_preset
 from torchrl_hdt.data.dataset import ExpertDataset
 from torchrl_hdt.device import resolve_device, to_device
 from torchrl_hdt.envs.suite import Suite
+from torchrl_hdt.record.loggers import resolve_logger
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.protocol import settings_key
 from torchrl_hdt.train.stage import Stage
@@ -289,13 +290,15 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
                       workers: int = 2, seed: int = 0, logger=None, progress: bool = True,
                       suite_kwargs: dict | None = None, spec: SimplSpec | None = None) -> SimplOffline:
     """Collects (or resumes) and verifies the expert data, then runs (or resumes) both offline
-    stages (see the module docstring) of ``spec`` (default: the preset named ``cfg.model``)."""
+    stages (see the module docstring) of ``spec`` (default: the preset named ``cfg.model``);
+    ``logger`` as :func:`~torchrl_hdt.baselines.offline.run_baseline_offline`'s."""
     spec = get_simpl_preset(cfg.model) if spec is None else spec
     device = resolve_device(cfg.device)  # an absent GPU is refused before any work
     suite, dataset, splits, train, meta = expert_data(suite_name, cfg, data_dir, workers, seed, progress, suite_kwargs)
     key = simpl_key(spec, meta, train, seed)
     directory = Path(run_dir) / "checkpoints" / f"simpl-{key}"
     stats = training_stats(directory, dataset, train)
+    logger = resolve_logger(logger, directory, "logs", hparams=cfg)  # a kind: beside the checkpoints
     episodes = torch.cat([dataset.episodes(t).select("observation", "action", ("next", "reward")).to_tensordict()
                           for t in train])
     torch.manual_seed(seed)  # the initial weights are the seed's, whatever drew random numbers before

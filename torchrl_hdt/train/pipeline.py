@@ -181,13 +181,17 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     ``suite_kwargs`` (e.g. ``{"max_episode_steps": 100}``) build the suite, for the data and the
     online episodes alike. ``logger``: a TorchRL logger, ``None``, or a kind for
     :func:`~torchrl_hdt.record.loggers.make_logger` (``"csv"``, the default, ``"tensorboard"``,
-    ``"wandb"``, ``"mlflow"``), built under ``<run_dir>/logs`` with ``cfg`` as hparams."""
+    ``"wandb"``, ``"mlflow"``): then each stage gets one of its own beside its checkpoint, in
+    ``<run_dir>/checkpoints/pretrain-<key>/logs`` and ``hypernet-<key>/logs``, with ``cfg`` as
+    hparams, so two models trained into one run directory never share a curve."""
     suite_kwargs = dict(suite_kwargs or {})
     suite = get_suite(suite_name, **suite_kwargs)
     device = local_device(resolve_device(cfg.device))  # an absent GPU is refused before any work
     init_distributed(device)  # under torchrun: data-parallel offline stages (distributed.py)
-    if isinstance(logger, str):  # rank 0 logs for the group
-        logger = resolve_logger(logger, run_dir, "logs", hparams=cfg) if is_main() else None
+
+    def logs(directory: Path):  # rank 0 logs for the group
+        return resolve_logger(logger, directory, "logs", hparams=cfg) if is_main() else None
+
     if is_main():
         collect(suite_name, data_dir, workers=workers, seed=seed, report=True, progress=progress,
                 suite_kwargs=suite_kwargs, **cfg.data.collect_kwargs())
@@ -211,11 +215,11 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     barrier()
     set_normalization(dataset, backbone, hypernet,
                       stats=read_json(stats_path, "delete it: it is recomputed from the dataset"))
-    done = pretrain_dt(spec, backbone, dataset, cfg, ckpt / f"pretrain-{pretrain_key}", seed=seed, logger=logger,
-                       progress=progress, tasks=train)
+    done = pretrain_dt(spec, backbone, dataset, cfg, ckpt / f"pretrain-{pretrain_key}", seed=seed,
+                       logger=logs(ckpt / f"pretrain-{pretrain_key}"), progress=progress, tasks=train)
     key, seconds = pretrain_key, {f"pretrain-{pretrain_key}/pretrain": done["seconds"]}
     if hypernet is not None and train_hypernet:
         done = train_hypernetwork(backbone, hypernet, dataset, cfg, ckpt / f"hypernet-{hypernet_key}", seed=seed,
-                                  logger=logger, progress=progress, tasks=train)
+                                  logger=logs(ckpt / f"hypernet-{hypernet_key}"), progress=progress, tasks=train)
         key, seconds[f"hypernet-{hypernet_key}/hypernet"] = hypernet_key, done["seconds"]
     return Offline(suite, dataset, spec, backbone, hypernet, splits, key, seconds)
