@@ -75,6 +75,11 @@ class _Record:
         self.made_from = state.get("made_from")  # likewise
 
 
+def _scalars(metrics: Mapping[str, Any]) -> dict[str, float]:
+    """The numbers among an iteration's metrics (what is logged and shown)."""
+    return {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}
+
+
 class GeneratorState:
     """Gives a ``torch.Generator`` the ``state_dict`` / ``load_state_dict`` of a module."""
 
@@ -165,10 +170,11 @@ class Stage:
         with atomic_path(self.path, previous=self.previous) as tmp:
             self._checkpoint(record, state).save(tmp)
 
-    def _log(self, rows: list) -> None:
+    def _log(self, history: list, first: int) -> None:
+        """Sends the numbers of iterations ``first`` onwards (``history[i]`` is iteration ``i``)."""
         if self.logger is not None:
-            for it, scalars in rows:
-                for k, v in scalars.items():
+            for it, metrics in enumerate(history[first:], start=first):
+                for k, v in _scalars(metrics).items():
                     self.logger.log_scalar(f"{self.name}/{k}", v, step=it)
 
     def _damaged(self, reason: str) -> ValueError:
@@ -243,22 +249,19 @@ class Stage:
         bar = tqdm(total=self.iterations, initial=start, desc=self.name, disable=not self.progress,
                    dynamic_ncols=True, leave=True)
         tic, saved, recorded = time.perf_counter(), start, spent
-        unlogged = []  # (iteration, scalars) run since the last checkpoint
         try:
             for it in range(start, self.iterations):
                 metrics = dict(step(it))
                 history.append(metrics)
-                scalars = {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}
-                unlogged.append((it, scalars))
+                scalars = _scalars(metrics)
                 bar.set_postfix({k: f"{v:.4g}" for k, v in list(scalars.items())[:4]}, refresh=False)
                 bar.update(1)
                 if (it + 1) % self.interval == 0 or it + 1 == self.iterations:
                     # this run's time on top of what the checkpoint recorded
                     recorded = None if spent is None else spent + time.perf_counter() - tic
                     self._save(state, it + 1, history, recorded)
+                    self._log(history, saved)  # after the save: a resume redoes (and logs) only what it lacks
                     saved = it + 1
-                    self._log(unlogged)  # after the save: a resume redoes (and logs) only what it lacks
-                    unlogged = []
         except KeyboardInterrupt:  # say where: the message of the command's one line
             raise KeyboardInterrupt(f"stage {self.name} stopped in iteration {it + 1} of {self.iterations} "
                                     f"(checkpointed: {saved} iterations, {self.path})") from None
