@@ -45,6 +45,22 @@ def test_the_hypernetworks_demonstrations_key_its_checkpoint_only():
         cfg.replace(offline={"hypernet_demo_crop": 1.0})
 
 
+def test_the_cosine_schedule_keys_the_iteration_counts_the_constant_one_does_not():
+    cfg, train = get_training_preset("small"), get_suite("pointmaze").tasks_in("train")
+    spec = get_model("hdt-small")
+
+    def keys(schedule, pretrain, hypernet):
+        return offline_keys(cfg.replace(offline=dict(lr_schedule=schedule, pretrain_iterations=pretrain,
+                                                     hypernet_iterations=hypernet)), spec, {}, train, 0)
+
+    assert keys("constant", 40, 15) == keys("constant", 80, 30) == offline_keys(cfg, spec, {}, train, 0)
+    cosine = keys("cosine", 40, 15)
+    assert cosine[0] != keys("constant", 40, 15)[0]
+    longer_dt, longer_hypernet = keys("cosine", 80, 15), keys("cosine", 40, 30)
+    assert longer_dt[0] != cosine[0] and longer_dt[1] != cosine[1]  # a new DT, so a new hypernetwork
+    assert longer_hypernet[0] == cosine[0] and longer_hypernet[1] != cosine[1]  # the DT is shared
+
+
 def test_the_few_training_tasks_ablation_pretrains_on_ten():
     method, suite = get_method("hdt-train-10"), get_suite("pointmaze")
     cfg = get_training_preset("small").replace(model=method.model("small"), **method.settings)

@@ -41,6 +41,8 @@ from torchrl_hdt.train.selection import IMITATE, TRAIN_ON
 #: the meta-LfO exploration kinds (``lfo.exploration``) and returns-to-go (``lfo.returns_to_go``)
 EXPLORATION = ("uniform", "gaussian")
 RETURNS_TO_GO = ("relabeled", "collected")
+#: the offline stages' learning rate after the warm-up (``offline.lr_schedule``)
+LR_SCHEDULES = ("constant", "cosine")
 
 __all__ = ["PipelineConfig", "DataConfig", "OfflineConfig", "ILConfig", "LfOConfig", "EvalConfig", "LogConfig",
            "TRAINING_PRESETS", "get_training_preset", "LOGGERS"]
@@ -158,6 +160,10 @@ class OfflineConfig(_Group):
     #: (each task's demo of a batch is its suffix from a uniformly drawn step, timed from 0): demos
     #: that start in cells the training tasks never start in, as unseen tasks' do (0: the paper's)
     hypernet_demo_crop: float = 0.0
+    #: the learning rate after the warm-up: "constant" (the paper's) or "cosine" (down to a tenth
+    #: of ``lr`` by each stage's last update; the iteration counts then key the checkpoints, so a
+    #: longer run trains anew instead of extending one whose rate has already decayed)
+    lr_schedule: Literal[LR_SCHEDULES] = "constant"
 
     def _rules(self):
         self._at_least(1, "updates_per_iteration", "batch_per_task")

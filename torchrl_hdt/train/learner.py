@@ -1,7 +1,8 @@
 """One gradient update of the action-MSE loss, shared by every stage.
 
 Holds the optimiser (AdamW over exactly the parameters the stage trains: the whole DT, the
-hypernetwork, the adapters ψ or the prompt), a linear warm-up, gradient clipping and optional bf16
+hypernetwork, the adapters ψ or the prompt), a linear warm-up, an optional cosine decay, gradient
+clipping and optional bf16
 autocast (``"auto"``: where bf16 is fast, see :mod:`torchrl_hdt.precision`). Batches come from the
 CPU and are moved to the parameters' device here (:func:`~torchrl_hdt.device.to_device`).
 Parameters outside ``params`` get ``requires_grad=False`` from the caller, so no gradient is
@@ -11,6 +12,8 @@ from __future__ import annotations
 
 from typing import Iterable
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
@@ -19,7 +22,30 @@ from torchrl_hdt.device import to_device
 from torchrl_hdt.precision import resolve_autocast
 from torchrl_hdt.train.distributed import all_reduce_gradients, world
 
-__all__ = ["Learner"]
+__all__ = ["Learner", "lr_factor"]
+
+#: where the cosine decay ends, as a fraction of the peak learning rate
+FINAL_LR_FRACTION = 0.1
+
+
+def lr_factor(step: int, warmup_steps: int = 0, cosine_steps: int = 0) -> float:
+    """The learning rate of update ``step`` (from 0) as a fraction of the peak: a linear warm-up
+    over ``warmup_steps`` updates, then constant (``cosine_steps=0``, the paper's) or a cosine
+    from 1 down to ``FINAL_LR_FRACTION`` at update ``cosine_steps`` (the stage's last), flat after.
+
+    Examples:
+        >>> [round(lr_factor(s, warmup_steps=2, cosine_steps=6), 3) for s in range(8)]
+        [0.5, 1.0, 0.868, 0.55, 0.232, 0.1, 0.1, 0.1]
+        >>> lr_factor(10**6, warmup_steps=2)
+        1.0
+    """
+    warmup = max(1, warmup_steps)
+    if step < warmup:
+        return (step + 1) / warmup
+    if cosine_steps <= warmup:
+        return 1.0
+    progress = min(1.0, (step + 1 - warmup) / (cosine_steps - warmup))
+    return FINAL_LR_FRACTION + (1 - FINAL_LR_FRACTION) * 0.5 * (1 + math.cos(math.pi * progress))
 
 
 class Learner:
@@ -29,6 +55,8 @@ class Learner:
         loss: the loss module (its actor is run on every batch).
         params: the trained parameters.
         lr, weight_decay, warmup_steps, grad_clip: optimisation settings.
+        cosine_steps: 0 keeps ``lr`` after the warm-up; else a cosine decay to a tenth of it by
+            that update (:func:`lr_factor`).
         autocast: run forward and backward under ``torch.autocast(device, torch.bfloat16)``:
             ``True``, ``False`` or ``"auto"`` (where bf16 is fast on the parameters' device).
 
@@ -44,15 +72,14 @@ class Learner:
 
     def __init__(self, loss: LossModule, params: Iterable[torch.nn.Parameter], lr: float = 1e-4,
                  weight_decay: float = 1e-4, warmup_steps: int = 0, grad_clip: float | None = 0.25,
-                 autocast: bool | str = False):
+                 autocast: bool | str = False, cosine_steps: int = 0):
         self.loss = loss
         self.params = [p for p in params]
         if not self.params:
             raise ValueError("no parameters to train")
         self.optimizer = torch.optim.AdamW(self.params, lr=lr, weight_decay=weight_decay)
-        warmup = max(1, warmup_steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, lambda step: min(1.0, (step + 1) / warmup))
+            self.optimizer, lambda step: lr_factor(step, warmup_steps, cosine_steps))
         self.grad_clip = grad_clip
         self.autocast = resolve_autocast(autocast, self.params[0].device)
 

@@ -58,7 +58,9 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     sampler = MultiTaskSampler(dataset, tasks, batch_per_task=cfg.offline.batch_per_task, context=cfg.context,
                                demos_from=demos_from, seed=seed, shard=(rank, world_size), demo_crop=demo_crop)
     learner = Learner(make_dt_loss(actor), params, lr=cfg.offline.lr, weight_decay=cfg.weight_decay,
-                      warmup_steps=cfg.offline.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast)
+                      warmup_steps=cfg.offline.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast,
+                      cosine_steps=iterations * cfg.offline.updates_per_iteration
+                      if cfg.offline.lr_schedule == "cosine" else 0)
     state = {f"module{i}": m for i, m in enumerate(trained)}
     state.update(learner=learner, sampler=GeneratorState(sampler.generator))
 

@@ -142,16 +142,21 @@ def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_t
     """``(pretrain key, hypernetwork key)``: what made each offline checkpoint (its settings, the
     backbone / adapter / hypernetwork specs, the dataset's settings, the training tasks and the
     seed), so changing any of them never reuses a model made otherwise. Iteration counts are left
-    out: a longer run extends a stage and a shorter one is refused by the stage itself."""
+    out: a longer run extends a stage and a shorter one is refused by the stage itself; with
+    ``offline.lr_schedule="cosine"`` they are in (the rate decays over each stage's own length)."""
     settings = {}  # keyed by the settings' last names, as before the groups: the same keys
     for name in PRETRAIN_SETTINGS:
         group, _, key = name.rpartition(".")
         settings[key] = getattr(getattr(cfg, group) if group else cfg, key)
+    cosine = cfg.offline.lr_schedule == "cosine"  # the constant rate leaves the keys as they were
+    if cosine:
+        settings.update(lr_schedule="cosine", pretrain_iterations=cfg.offline.pretrain_iterations)
     pretrain = settings_key(settings, spec.backbone, spec.finetune == "prompt", dataset_meta,
                             [t.name for t in train_tasks], seed)
     # the paper's demonstrations, whole, leave the key as it was before the settings existed
     demos = [] if cfg.offline.hypernet_demos == "demos" else [cfg.offline.hypernet_demos]
     demos += [f"crop={cfg.offline.hypernet_demo_crop}"] if cfg.offline.hypernet_demo_crop else []
+    demos += [f"cosine={cfg.offline.hypernet_iterations}"] if cosine else []
     return pretrain, settings_key(pretrain, _hashed(spec.adapter), _hashed(spec.hypernet), *demos)
 
 
