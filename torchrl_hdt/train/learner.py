@@ -49,7 +49,8 @@ def lr_factor(step: int, warmup_steps: int = 0, cosine_steps: int = 0) -> float:
 
 
 class Learner:
-    """AdamW + warm-up + clipping around the stages' loss (:func:`~torchrl_hdt.objectives.make_dt_loss`).
+    """AdamW + warm-up (+ cosine decay) + clipping around the stages' loss
+    (:func:`~torchrl_hdt.objectives.make_dt_loss`).
 
     Args:
         loss: the loss module (its actor is run on every batch).
