@@ -5,6 +5,7 @@ import torch
 from torchrl_hdt.envs.suite import get_suite
 from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.protocol import STAGES, episode_seeds, evenly_spaced, settings_key, task_splits, validation_size
+from torchrl_hdt.train.stage import Stage
 
 
 @pytest.mark.parametrize("suite_name, sizes", [("pointmaze", (40, 10, 10, 10)), ("metaworld-ml45", (36, 9, 5, 0))])
@@ -78,22 +79,36 @@ def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch):
     assert not any(name in stats for name in validation)  # normalisation without them too
 
 
-def test_a_longer_pre_training_never_reads_back_the_hypernetwork_of_the_shorter_one(tmp_path):
+def test_a_longer_pre_training_never_reads_back_the_hypernetwork_of_the_shorter_one(tmp_path, caplog):
     """Iteration counts are not in the checkpoint keys (more iterations extend a stage), so the
-    hypernetwork's directory is the same after the DT is pre-trained further: it must refuse."""
+    hypernetwork's directory is the same after the DT is pre-trained further: the stale
+    hypernetwork and its logs are moved aside, whole, and a new one is trained."""
     from torchrl_hdt.train.pipeline import run_offline
 
     cfg = get_training_preset("tiny")
     common = dict(workers=1, progress=False, suite_kwargs={"max_episode_steps": 20})
-    run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
-    longer = cfg.replace(offline=dict(pretrain_iterations=cfg.offline.pretrain_iterations + 1))
-    made = rf"hypernet\.pt was made from \{{'pretrain_iterations': {cfg.offline.pretrain_iterations}\}}"
-    with pytest.raises(ValueError, match=made):
-        run_offline("pointmaze", longer, tmp_path, tmp_path / "data", **common)
-    for stale in (tmp_path / "checkpoints").glob("hypernet-*/hypernet*.pt"):  # what the message says to do
-        stale.unlink()
-    off = run_offline("pointmaze", longer, tmp_path, tmp_path / "data", **common)
-    assert sum(off.seconds.values()) > 0
+    first = run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", **common)
+    (directory,) = (tmp_path / "checkpoints").glob("hypernet-*")
+    stale = {p.relative_to(directory): p.read_bytes() for p in directory.rglob("*") if p.is_file()}
+    n = cfg.offline.pretrain_iterations
+    for extra in (1, 2):  # extended twice: each stale hypernetwork kept under its own name
+        longer = cfg.replace(offline=dict(pretrain_iterations=n + extra))
+        with caplog.at_level("WARNING", logger="torchrl_hdt.train.offline"):
+            off = run_offline("pointmaze", longer, tmp_path, tmp_path / "data", **common)
+        assert f"after {n + extra - 1} pre-training iterations, this run's DT has {n + extra}" in caplog.text
+        assert off.seconds[f"{directory.name}/hypernet"] > 0  # trained anew, in the same directory
+    assert Stage("hypernet", directory, 0).record()["made_from"] == {"pretrain_iterations": n + 2}
+    aside = directory / f"made-from-pretrain-{n}"
+    assert {p: (aside / p).read_bytes() for p in stale} == stale  # the first one, byte for byte
+    assert Stage("hypernet", directory / f"made-from-pretrain-{n + 1}", 0).record()["made_from"] == \
+        {"pretrain_iterations": n + 1}
+    assert any(not torch.equal(a, b) for a, b in zip(first.hypernet.parameters(), off.hypernet.parameters()))
+    rows = (directory / "logs/scalars/hypernet/loss.csv").read_text().split()
+    assert [r.split(",")[0] for r in rows] == [str(i) for i in range(cfg.offline.hypernet_iterations)]  # one curve
+    caplog.clear()
+    again = run_offline("pointmaze", longer, tmp_path, tmp_path / "data", **common)  # nothing stale: read back
+    assert "moved to" not in caplog.text and len(list(directory.glob("made-from-pretrain-*"))) == 2
+    assert all(torch.equal(a, b) for a, b in zip(off.hypernet.parameters(), again.hypernet.parameters()))
 
 
 def test_a_changed_offline_setting_never_reuses_a_checkpoint(tmp_path):

@@ -5,6 +5,7 @@ batches, run by the resumable :class:`~torchrl_hdt.train.stage.Stage`; data-para
 ``torchrun`` (:mod:`torchrl_hdt.train.distributed`)."""
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Iterable
 
@@ -22,7 +23,9 @@ from torchrl_hdt.train.distributed import barrier, broadcast_module, world
 from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.stage import GeneratorState, Stage
 
-__all__ = ["fit_offline", "pretrain_dt", "set_normalization", "train_hypernetwork"]
+__all__ = ["fit_offline", "pretrain_dt", "set_aside_stale_hypernetwork", "set_normalization", "train_hypernetwork"]
+
+log = logging.getLogger(__name__)
 
 
 def set_normalization(dataset: ExpertDataset, *modules: torch.nn.Module, stats: dict | None = None) -> None:
@@ -101,10 +104,43 @@ def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: Expert
     ``cfg.offline.hypernet_demo_crop``). The DT's weights get no gradient and stay
     bit-identical. Resumable: the stage's checkpoint is ``<directory>/hypernet.pt``; it records the
     DT's pre-training iterations (``cfg.offline.pretrain_iterations``, which the directory's key
-    leaves out), so a DT pre-trained further never reads back a hypernetwork fit to the shorter one.
+    leaves out), so a DT pre-trained further never reads back a hypernetwork fit to the shorter one
+    (the stage refuses it; :func:`set_aside_stale_hypernetwork` moves it out of the way first).
     """
     actor = make_hdt_actor(backbone, hypernet)
     return fit_offline("hypernet", actor, [hypernet], dataset, cfg, cfg.offline.hypernet_iterations,
                        directory, seed, logger, progress, tasks, demos_from=cfg.offline.hypernet_demos,
                        demo_crop=cfg.offline.hypernet_demo_crop,
                        made_from={"pretrain_iterations": cfg.offline.pretrain_iterations})
+
+
+def set_aside_stale_hypernetwork(directory: str | Path, pretrain_iterations: int) -> Path | None:
+    """Moves the hypernetwork checkpoints and logs in ``directory`` that were trained against a
+    DT of other pre-training iterations into ``<directory>/made-from-pretrain-<N>/``, so that the
+    stage trains anew instead of refusing. The DT stage extends its checkpoint in place, so the DT
+    such a hypernetwork was fit to is gone: it could only be read back against the wrong DT.
+    Returns where they went, ``None`` when nothing was stale.
+
+    Examples:
+        >>> import tempfile
+        >>> set_aside_stale_hypernetwork(tempfile.mkdtemp(), 400) is None  # nothing trained yet
+        True
+    """
+    directory = Path(directory)
+    record = Stage("hypernet", directory, 0, progress=False).record()
+    made = None if record is None else record["made_from"]
+    if not made or made == {"pretrain_iterations": pretrain_iterations}:
+        return None
+    aside = base = directory / f"made-from-pretrain-{made.get('pretrain_iterations')}"
+    for n in range(1, 1000):  # a name no earlier set-aside took
+        if not aside.exists():
+            break
+        aside = base.with_name(f"{base.name}.{n}")
+    aside.mkdir()
+    for name in ("hypernet.pt", "hypernet.prev.pt", "logs"):
+        if (directory / name).exists():
+            (directory / name).replace(aside / name)
+    log.warning("hypernet: the checkpoint in %s was trained against the DT after %s pre-training iterations, "
+                "this run's DT has %d: moved to %s, training anew", directory, made.get("pretrain_iterations"),
+                pretrain_iterations, aside)
+    return aside

@@ -25,7 +25,7 @@ from torchrl_hdt.record.loggers import resolve_logger
 from torchrl_hdt.train.compose import compose_config, split_config
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import barrier, init_distributed, is_main, local_device
-from torchrl_hdt.train.offline import pretrain_dt, set_normalization, train_hypernetwork
+from torchrl_hdt.train.offline import pretrain_dt, set_aside_stale_hypernetwork, set_normalization, train_hypernetwork
 from torchrl_hdt.train.protocol import settings_key, task_splits
 
 __all__ = ["example_config", "suite_kwargs", "Offline", "offline_keys", "run_offline", "adaptation_tasks",
@@ -224,7 +224,11 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
                        logger=logs(ckpt / f"pretrain-{pretrain_key}"), progress=progress, tasks=train)
     key, seconds = pretrain_key, {f"pretrain-{pretrain_key}/pretrain": done["seconds"]}
     if hypernet is not None and train_hypernet:
-        done = train_hypernetwork(backbone, hypernet, dataset, cfg, ckpt / f"hypernet-{hypernet_key}", seed=seed,
-                                  logger=logs(ckpt / f"hypernet-{hypernet_key}"), progress=progress, tasks=train)
+        directory = ckpt / f"hypernet-{hypernet_key}"
+        if is_main():  # after a DT pre-trained further: the hypernetwork of the shorter one is kept, not read
+            set_aside_stale_hypernetwork(directory, cfg.offline.pretrain_iterations)
+        barrier()
+        done = train_hypernetwork(backbone, hypernet, dataset, cfg, directory, seed=seed, logger=logs(directory),
+                                  progress=progress, tasks=train)
         key, seconds[f"hypernet-{hypernet_key}/hypernet"] = hypernet_key, done["seconds"]
     return Offline(suite, dataset, spec, backbone, hypernet, splits, key, seconds)
