@@ -90,6 +90,8 @@ def test_settings_added_later_are_left_out_of_the_keys_at_the_value_earlier_resu
     adaptation_dir(tmp_path, offline, CFG.replace(lfo=dict(returns_to_go="collected")), "meta-lfo")
     assert not set(runner.LFO_ADDED) & set(hashed[0]["lfo"])
     assert hashed[1]["lfo"]["returns_to_go"] == "collected" and "exploration" not in hashed[1]["lfo"]
+    # offline settings keyed by the offline key (where they are off the paper's) are not hashed twice
+    assert not {"hypernet_demos", "hypernet_demo_crop", "lr_schedule"} & set(hashed[0]["offline"])
     assert set(runner.LFO_ADDED) <= {f.name for f in dataclasses.fields(CFG.lfo)}
     assert all(getattr(CFG.lfo, k) == v for k, v in runner.LFO_ADDED.items())  # the defaults
 
@@ -104,6 +106,7 @@ def test_adaptation_dir_names_the_settings(offline, tmp_path):
     # the hypernetwork's demonstrations are in the offline key (test_methods), not named twice
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(hypernet_demos="demos+episodes")), "meta-lfo")
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(hypernet_demo_crop=0.5)), "meta-lfo")
+    assert a == adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(lr_schedule="cosine")), "meta-lfo")
     assert a != adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(batch_per_task=3)), "meta-lfo")
     # settings added later leave the keys of the results made before them (at their defaults)
     for changed in (dict(exploration="gaussian"), dict(noise_std=0.5), dict(returns_to_go="collected")):

@@ -2,17 +2,16 @@
 
 Holds the optimiser (AdamW over exactly the parameters the stage trains: the whole DT, the
 hypernetwork, the adapters ψ or the prompt), a linear warm-up, an optional cosine decay, gradient
-clipping and optional bf16
-autocast (``"auto"``: where bf16 is fast, see :mod:`torchrl_hdt.precision`). Batches come from the
+clipping and optional bf16 autocast (``"auto"``: where bf16 is fast, see
+:mod:`torchrl_hdt.precision`). Batches come from the
 CPU and are moved to the parameters' device here (:func:`~torchrl_hdt.device.to_device`).
 Parameters outside ``params`` get ``requires_grad=False`` from the caller, so no gradient is
 computed for them.
 """
 from __future__ import annotations
 
-from typing import Iterable
-
 import math
+from typing import Iterable
 
 import torch
 from tensordict import TensorDictBase

@@ -115,7 +115,7 @@ def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, s
                              if k != "collector_workers" and LFO_ADDED.get(k, object()) != v}
     # in offline.key already (where the paper's value leaves it unchanged), so results keep their directories
     adaptation["offline"] = {k: v for k, v in adaptation["offline"].items()
-                             if k not in ("hypernet_demos", "hypernet_demo_crop")}
+                             if k not in ("hypernet_demos", "hypernet_demo_crop", "lr_schedule")}
     return Path(out_dir) / f"{setting}-{cfg.model_name}-{init}-{settings_key(offline.key, adaptation, setting, init)}"
 
 
