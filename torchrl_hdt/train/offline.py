@@ -126,20 +126,20 @@ def set_aside_stale_hypernetwork(directory: str | Path, pretrain_iterations: int
         >>> set_aside_stale_hypernetwork(tempfile.mkdtemp(), 400) is None  # nothing trained yet
         True
     """
-    directory = Path(directory)
-    record = Stage("hypernet", directory, 0, progress=False).record()
+    stage = Stage("hypernet", directory, 0, progress=False)
+    record = stage.record()
     made = None if record is None else record["made_from"]
     if not made or made == {"pretrain_iterations": pretrain_iterations}:
         return None
-    aside = base = directory / f"made-from-pretrain-{made.get('pretrain_iterations')}"
-    for n in range(1, 1000):  # a name no earlier set-aside took
-        if not aside.exists():
-            break
+    aside = base = stage.directory / f"made-from-pretrain-{made.get('pretrain_iterations')}"
+    n = 0
+    while aside.exists():  # a name no earlier set-aside took
+        n += 1
         aside = base.with_name(f"{base.name}.{n}")
     aside.mkdir()
-    for name in ("hypernet.pt", "hypernet.prev.pt", "logs"):
-        if (directory / name).exists():
-            (directory / name).replace(aside / name)
+    for path in (stage.path, stage.previous, stage.directory / "logs"):
+        if path.exists():
+            path.replace(aside / path.name)
     log.warning("hypernet: the checkpoint in %s was trained against the DT after %s pre-training iterations, "
                 "this run's DT has %d: moved to %s, training anew", directory, made.get("pretrain_iterations"),
                 pretrain_iterations, aside)
