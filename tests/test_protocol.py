@@ -93,9 +93,10 @@ def test_a_longer_pre_training_never_reads_back_the_hypernetwork_of_the_shorter_
     n = cfg.offline.pretrain_iterations
     for extra in (1, 2):  # extended twice: each stale hypernetwork kept under its own name
         longer = cfg.replace(offline=dict(pretrain_iterations=n + extra))
-        with caplog.at_level("WARNING", logger="torchrl_hdt.train.offline"):
+        with caplog.at_level("WARNING", logger="torchrl_hdt"):
             off = run_offline("pointmaze", longer, tmp_path, tmp_path / "data", **common)
-        assert f"after {n + extra - 1} pre-training iterations, this run's DT has {n + extra}" in caplog.text
+        assert (f"made from {{'pretrain_iterations': {n + extra - 1}}}, this run's from "
+                f"{{'pretrain_iterations': {n + extra}}}: moved to") in caplog.text
         assert off.seconds[f"{directory.name}/hypernet"] > 0  # trained anew, in the same directory
     assert Stage("hypernet", directory, 0).record()["made_from"] == {"pretrain_iterations": n + 2}
     aside = directory / f"made-from-pretrain-{n}"

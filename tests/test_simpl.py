@@ -14,6 +14,7 @@ from torchrl_hdt.baselines.simpl_specs import SimplSpec, get_simpl_preset
 from torchrl_hdt.collectors.online import make_rollout_env
 from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.methods import get_method
+from torchrl_hdt.train.stage import Stage
 from torchrl_hdt.train.runner import run_adaptation
 
 T, TASK, OBS, ACT = 20, "s3_2-g1_1", 4, 2
@@ -205,6 +206,33 @@ def test_the_offline_stages_run_on_the_device_and_resume(simpl, caplog):
                                   suite_kwargs={"max_episode_steps": T}, spec=SPEC)
     assert "iterations in" not in caplog.text and again.key == off.key
     assert all(torch.equal(v, state(again)[k]) for k, v in state(off).items())
+
+
+def test_skills_trained_further_set_the_meta_training_aside_and_it_runs_anew(simpl, tmp_path, caplog):
+    """The skills extend in place, so meta-training fit to the shorter ones is moved, with the
+    directory's logs, never read back against the longer skills (nor refused)."""
+    import shutil
+
+    root, off = simpl
+    shutil.copytree(root, tmp_path, dirs_exist_ok=True)  # the fixture's run stays as it is
+    directory = tmp_path / "checkpoints" / f"simpl-{off.key}"
+    stale = (directory / "simpl-meta.pt").read_bytes()
+    (directory / "logs").mkdir()
+    (directory / "logs" / "shorter-run.csv").write_text("0,1.0\n")  # what the shorter run logged
+    n = CFG.offline.pretrain_iterations
+    longer = CFG.replace(offline=dict(pretrain_iterations=n + 1))
+    with caplog.at_level("INFO", logger="torchrl_hdt"):
+        again = run_simpl_offline("pointmaze", longer, tmp_path, root / "data", workers=1, progress=False,
+                                  suite_kwargs={"max_episode_steps": T}, spec=SPEC, logger="csv")
+    aside = directory / f"made-from-skills-{n}"
+    assert (aside / "simpl-meta.pt").read_bytes() == stale and "moved to" in caplog.text
+    assert (aside / "logs" / "shorter-run.csv").is_file() and not (directory / "logs" / "shorter-run.csv").exists()
+    assert f"simpl-skills: resuming from iteration {n}/{n + 1}" in caplog.text  # the skills extended
+    assert again.seconds[f"{directory.name}/simpl-meta"] > 0  # meta-training ran anew
+    assert Stage("simpl-meta", directory, 0).record()["made_from"] == {"skills_iterations": n + 1}
+    rows = (directory / "logs/scalars/simpl-meta/loss_actor.csv").read_text().split()
+    assert [r.split(",")[0] for r in rows] == [str(i) for i in range(CFG.offline.hypernet_iterations)]
+    assert any(not torch.equal(v, state(again)[k]) for k, v in state(off).items() if k.startswith("meta."))
 
 
 def test_the_offline_stages_are_their_seeds_whatever_drew_random_numbers_before(simpl, tmp_path):

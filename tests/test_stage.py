@@ -1,4 +1,5 @@
 import random
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -265,3 +266,32 @@ def test_a_checkpoint_made_from_other_values_is_refused_not_resumed_or_read_back
     run(tmp_path / "old")  # a checkpoint that records nothing (as before the record kept it)
     _, out, calls = run(tmp_path / "old", iterations=9, made_from={"pretrain_iterations": 8})
     assert calls == [7, 8] and Stage("fit", tmp_path / "old", 9).record()["made_from"] == {"pretrain_iterations": 8}
+
+
+def test_a_stale_checkpoint_is_set_aside_whole_and_the_stage_trains_anew(tmp_path, caplog):
+    d = tmp_path / "fit"
+    run(d, made_from={"pretrain_iterations": 4})
+    (d / "logs").mkdir()
+    (d / "logs" / "loss.csv").write_text("0,1.0\n")
+    kept = {p.relative_to(d): p.read_bytes() for p in d.rglob("*") if p.is_file()}
+    assert {Path("fit.pt"), Path("fit.prev.pt"), Path("logs/loss.csv")} <= set(kept)
+
+    def stage(made_from, writer=True):
+        return Stage("fit", d, 7, progress=False, made_from=made_from, writer=writer)
+
+    assert stage({"pretrain_iterations": 4}).set_aside_if_stale(also=[d / "logs"]) is None  # not stale
+    assert stage(None).set_aside_if_stale() is None  # a caller stating nothing is not checked
+    assert stage({"pretrain_iterations": 8}, writer=False).set_aside_if_stale() is None  # reads, never moves
+    assert {p.relative_to(d) for p in d.rglob("*") if p.is_file()} == set(kept)
+    with caplog.at_level("WARNING", logger="torchrl_hdt"):
+        aside = stage({"pretrain_iterations": 8}).set_aside_if_stale(also=[d / "logs", d / "absent"])
+    assert aside == d / "made-from-pretrain-4" and "moved to" in caplog.text
+    assert {p: (aside / p).read_bytes() for p in kept} == kept  # byte for byte, logs included
+    assert stage({"pretrain_iterations": 8}).record() is None
+    _, out, calls = run(d, made_from={"pretrain_iterations": 8})  # trains anew, from 0
+    assert calls == list(range(7)) and Stage("fit", d, 7).record()["made_from"] == {"pretrain_iterations": 8}
+    assert run(d / "made-from-pretrain-4", made_from={"pretrain_iterations": 4})[2] == []  # reads back, done
+    second = stage({"pretrain_iterations": 4}).set_aside_if_stale()
+    assert second == d / "made-from-pretrain-8" and aside.is_dir()
+    run(d, made_from={"pretrain_iterations": 8})
+    assert stage({"pretrain_iterations": 16}).set_aside_if_stale() == d / "made-from-pretrain-8.1"  # a new name

@@ -5,7 +5,8 @@ the training tasks' expert data.
    updates): the skill VAE and skill prior (:class:`~torchrl_hdt.baselines.simpl_networks.SkillModel`)
    on windows of ``H`` steps drawn uniformly from every expert episode of the training tasks.
 2. **Meta-training** (``cfg.offline.hypernet_iterations`` iterations, HDT's second offline stage's
-   count; its checkpoint records the skills' iterations and refuses skills trained further):
+   count; its checkpoint records the skills' iterations: after skills trained further it is
+   moved, with the directory's logs, into ``made-from-skills-<N>/`` and meta-training runs anew):
    every expert episode becomes high-level transitions ``(s_t, z_t, R_t, s_{t+H})``
    (``z_t`` the skill posterior's mean of ``a_{t:t+H}``, ``R_t`` the sum of the ``H`` rewards),
    one per step ``t``. Each update draws, per training task, a context of ``spec.context_size``
@@ -298,6 +299,9 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
     key = simpl_key(spec, meta, train, seed)
     directory = Path(run_dir) / "checkpoints" / f"simpl-{key}"
     stats = training_stats(directory, dataset, train)
+    meta_made_from = {"skills_iterations": cfg.offline.pretrain_iterations}
+    # the skills extend in place: meta-training fit to shorter skills is moved aside (logs too), not refused
+    Stage("simpl-meta", directory, 0, made_from=meta_made_from).set_aside_if_stale(also=[directory / "logs"])
     logger = resolve_logger(logger, directory, "logs", hparams=cfg)  # a kind: beside the checkpoints
     episodes = torch.cat([dataset.episodes(t).select("observation", "action", ("next", "reward")).to_tensordict()
                           for t in train])
@@ -346,7 +350,7 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
 
     torch.manual_seed(seed)
     meta_done = Stage("simpl-meta", directory, cfg.offline.hypernet_iterations, cfg.checkpoint_interval, logger,
-                      progress, made_from={"skills_iterations": cfg.offline.pretrain_iterations}).run(
+                      progress, made_from=meta_made_from).run(
         {"learner": learner, "encoder": encoder}, meta_step)
     encoder.eval().requires_grad_(False)
     return SimplOffline(suite, dataset, spec, skills, encoder, learner, stats, splits, key,

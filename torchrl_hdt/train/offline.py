@@ -5,7 +5,6 @@ batches, run by the resumable :class:`~torchrl_hdt.train.stage.Stage`; data-para
 ``torchrun`` (:mod:`torchrl_hdt.train.distributed`)."""
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 from typing import Iterable
 
@@ -24,8 +23,6 @@ from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.stage import GeneratorState, Stage
 
 __all__ = ["fit_offline", "pretrain_dt", "set_aside_stale_hypernetwork", "set_normalization", "train_hypernetwork"]
-
-log = logging.getLogger(__name__)
 
 
 def set_normalization(dataset: ExpertDataset, *modules: torch.nn.Module, stats: dict | None = None) -> None:
@@ -116,31 +113,17 @@ def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: Expert
 
 def set_aside_stale_hypernetwork(directory: str | Path, pretrain_iterations: int) -> Path | None:
     """Moves the hypernetwork checkpoints and logs in ``directory`` that were trained against a
-    DT of other pre-training iterations into ``<directory>/made-from-pretrain-<N>/``, so that the
-    stage trains anew instead of refusing. The DT stage extends its checkpoint in place, so the DT
-    such a hypernetwork was fit to is gone: it could only be read back against the wrong DT.
-    Returns where they went, ``None`` when nothing was stale.
+    DT of other pre-training iterations into ``<directory>/made-from-pretrain-<N>/``
+    (:meth:`~torchrl_hdt.train.stage.Stage.set_aside_if_stale`), so that the stage trains anew
+    instead of refusing. The DT stage extends its checkpoint in place, so the DT such a
+    hypernetwork was fit to is gone: it could only be read back against the wrong DT. Returns
+    where they went, ``None`` when nothing was stale.
 
     Examples:
         >>> import tempfile
         >>> set_aside_stale_hypernetwork(tempfile.mkdtemp(), 400) is None  # nothing trained yet
         True
     """
-    stage = Stage("hypernet", directory, 0, progress=False)
-    record = stage.record()
-    made = None if record is None else record["made_from"]
-    if not made or made == {"pretrain_iterations": pretrain_iterations}:
-        return None
-    aside = base = stage.directory / f"made-from-pretrain-{made.get('pretrain_iterations')}"
-    n = 0
-    while aside.exists():  # a name no earlier set-aside took
-        n += 1
-        aside = base.with_name(f"{base.name}.{n}")
-    aside.mkdir()
-    for path in (stage.path, stage.previous, stage.directory / "logs"):
-        if path.exists():
-            path.replace(aside / path.name)
-    log.warning("hypernet: the checkpoint in %s was trained against the DT after %s pre-training iterations, "
-                "this run's DT has %d: moved to %s, training anew", directory, made.get("pretrain_iterations"),
-                pretrain_iterations, aside)
-    return aside
+    directory = Path(directory)
+    stage = Stage("hypernet", directory, 0, progress=False, made_from={"pretrain_iterations": pretrain_iterations})
+    return stage.set_aside_if_stale(also=[directory / "logs"])

@@ -26,7 +26,8 @@ function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed numbe
   name does not say (e.g. how many iterations the model it trains against had: iteration counts
   are left out of checkpoint keys so that asking for more extends a stage): a checkpoint made
   from other values is refused, never resumed or read back (``None``, and checkpoints written
-  before it was kept, are not checked; a resume stating nothing keeps the record's);
+  before it was kept, are not checked; a resume stating nothing keeps the record's), or, where
+  the caller asks (:meth:`Stage.set_aside_if_stale`), moved aside so the stage trains anew;
 * a tqdm progress bar (each iteration's metrics at once), and metrics to a TorchRL logger
   (``log_scalar``) under ``<name>/``, sent when their iteration is checkpointed: the logger holds
   exactly the iterations the checkpoint does, so a resumed stage logs every step once, whatever
@@ -154,6 +155,45 @@ class Stage:
         name) and the global RNGs, and returns its record; ``None`` if there is none."""
         record = self._read(state)
         return None if record is None else record.state_dict()
+
+    def set_aside_if_stale(self, also: tuple = ()) -> Path | None:
+        """Moves a checkpoint that :meth:`run` would refuse (made from other values than this
+        stage's ``made_from``), the one before it and the paths in ``also`` (e.g. the logs of the run
+        that made it) into ``<directory>/made-from-<what>-<value>/`` (``<what>`` a ``made_from``
+        key without its ``_iterations``: ``made-from-pretrain-400``; ``.1``, ``.2``, ... after a
+        name already taken), so that the stage trains anew and nothing is deleted; returns that
+        folder, ``None`` when nothing was stale (or this process writes no checkpoints). For a
+        stage whose inputs were changed in place, e.g. a DT pre-trained further: a checkpoint fit
+        to the old ones could only ever be read back against the wrong ones.
+
+        Examples:
+            >>> import tempfile, torch
+            >>> d = tempfile.mkdtemp()
+            >>> net = torch.nn.Linear(2, 1)
+            >>> _ = Stage("fit", d, 1, progress=False, made_from={"pretrain_iterations": 4}).run(
+            ...     {"net": net}, lambda i: {})
+            >>> Stage("fit", d, 1, made_from={"pretrain_iterations": 8}).set_aside_if_stale().name
+            'made-from-pretrain-4'
+            >>> Stage("fit", d, 1, made_from={"pretrain_iterations": 8}).record() is None  # trains anew
+            True
+        """
+        record = self.record() if self.writer else None
+        made = None if record is None else record["made_from"]
+        if None in (made, self.made_from) or made == self.made_from:
+            return None
+        what = "-".join(f"{k.removesuffix('_iterations')}-{v}" for k, v in made.items())
+        aside = base = self.directory / f"made-from-{what}"
+        n = 0
+        while aside.exists():  # a name no earlier set-aside took
+            n += 1
+            aside = base.with_name(f"{base.name}.{n}")
+        aside.mkdir()
+        for path in (self.path, self.previous, *map(Path, also)):
+            if path.exists():
+                path.replace(aside / path.name)
+        log.warning("%s: the checkpoint in %s was made from %s, this run's from %s: moved to %s, training anew",
+                    self.name, self.directory, made, self.made_from, aside)
+        return aside
 
     def _checkpoint(self, record: _Record, state: Mapping[str, Any]) -> Checkpoint:
         ckpt = Checkpoint(format="archive")
