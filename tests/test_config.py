@@ -98,6 +98,10 @@ def test_replace_merges_a_group_and_leaves_the_preset_alone():
     ({"lfo": {"train_on": "improving"}}, "and >= 1 for lfo.train_on='improving'"),
     ({"autocast": "yes"}, "autocast must be one of"), ({"device": "tpu"}, "device must be"),
     ({"log": {"logger": "visdom"}}, "log.logger must be one of"), ({"log": {"videos": -1}}, "log.videos must be >= 0"),
+    ({"lfo": {"lr": float("nan")}}, "lfo.lr takes a finite float, got nan"), ({"il": {"lr": 0}}, "il.lr must be > 0"),
+    ({"offline": {"lr": -1e-4}}, "offline.lr must be > 0"), ({"weight_decay": -0.1}, "weight_decay must be >= 0"),
+    ({"grad_clip": -1}, "grad_clip must be >= 0"), ({"data": {"expert_noise": -0.1}}, "data.expert_noise must be >= 0"),
+    ({"lfo": {"noise_std": float("inf")}}, "lfo.noise_std takes a finite float, got inf"),
     ({"model": 3}, "model takes str or HDTSpec"), ({"model": {"backbone": {"size": 3}}}, "unknown BackboneSpec field 'size'"),
 ])
 def test_bad_settings_name_the_key(values, match):

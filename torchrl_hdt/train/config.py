@@ -31,6 +31,7 @@ Examples:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal, Mapping, Union, get_args, get_origin, get_type_hints
 
@@ -52,8 +53,8 @@ Autocast = Literal[True, False, "auto"]
 
 
 def _checked(name: str, value: Any, hint: Any) -> Any:
-    """``value`` if it has the type ``hint`` (ints are taken for floats), else a ValueError naming
-    the setting ``name``."""
+    """``value`` if it has the type ``hint`` (ints are taken for floats; floats must be finite),
+    else a ValueError naming the setting ``name``."""
     if get_origin(hint) is Literal:
         if any(value == o and type(value) is type(o) for o in get_args(hint)):
             return value
@@ -70,6 +71,8 @@ def _checked(name: str, value: Any, hint: Any) -> Any:
         return float(value)
     if not isinstance(value, hint) or (hint in (int, float) and isinstance(value, bool)):
         raise ValueError(f"{name} takes a {hint.__name__}, got {value!r}")
+    if hint is float and not math.isfinite(value):  # no setting means anything at nan or inf
+        raise ValueError(f"{name} takes a finite float, got {value!r}")
     return value
 
 
@@ -95,6 +98,11 @@ class _Group:
         for name in names:
             if getattr(self, name) < bound:
                 raise ValueError(f"{self._key(name)} must be >= {bound}, got {getattr(self, name)}")
+
+    def _positive(self, *names: str) -> None:
+        for name in names:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{self._key(name)} must be > 0, got {getattr(self, name)}")
 
     @classmethod
     def from_dict(cls, values: Mapping) -> "_Group":
@@ -137,7 +145,7 @@ class DataConfig(_Group):
 
     def _rules(self):
         self._at_least(1, "episodes_per_task", "demos_per_task")
-        self._at_least(0, "offline_tasks")
+        self._at_least(0, "offline_tasks", "expert_noise")
         self._at_least(-1, "validation_tasks")
 
 
@@ -168,6 +176,7 @@ class OfflineConfig(_Group):
     def _rules(self):
         self._at_least(1, "updates_per_iteration", "batch_per_task")
         self._at_least(0, "pretrain_iterations", "hypernet_iterations", "warmup_steps")
+        self._positive("lr")
         if not 0.0 <= self.hypernet_demo_crop < 1.0:
             raise ValueError(f"offline.hypernet_demo_crop must be in [0, 1), got {self.hypernet_demo_crop}")
 
@@ -184,6 +193,7 @@ class ILConfig(_Group):
     def _rules(self):
         self._at_least(1, "batch_size")
         self._at_least(0, "iterations")
+        self._positive("lr")
 
 
 @dataclass(frozen=True)
@@ -230,6 +240,7 @@ class LfOConfig(_Group):
     def _rules(self):
         self._at_least(1, "episodes_per_iteration", "batch_size", "collector_workers")
         self._at_least(0, "iterations", "updates_per_iteration")
+        self._positive("lr")
         n, g = self.episodes_per_iteration, self.greedy_episodes
         if not 0 <= g < n or (self.train_on == "improving" and g == 0):
             raise ValueError(f"lfo.greedy_episodes={g} must be in [0, {n}) (lfo.episodes_per_iteration), "
@@ -281,7 +292,7 @@ class PipelineConfig(_Group):
     #: data and the envs stay on the CPU (see ``torchrl_hdt.device``)
     device: str = "auto"
     weight_decay: float = 1e-4  #: of every stage's optimizer
-    grad_clip: float = 0.25  #: of every stage's updates
+    grad_clip: float = 0.25  #: of every stage's updates (0: none)
     checkpoint_interval: int = 50  #: iterations between checkpoints of every stage
     data: DataConfig = field(default_factory=DataConfig)
     offline: OfflineConfig = field(default_factory=OfflineConfig)
@@ -292,6 +303,7 @@ class PipelineConfig(_Group):
 
     def _rules(self):
         self._at_least(1, "context", "checkpoint_interval")
+        self._at_least(0, "weight_decay", "grad_clip")
         if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
             raise ValueError(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
 
