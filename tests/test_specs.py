@@ -53,6 +53,22 @@ def test_unknown_backbone_and_bad_specs():
         HDTSpec(BackboneSpec(), AdapterSpec("none"), None, finetune="prompt")
 
 
+@pytest.mark.parametrize("build, match", [
+    (lambda: BackboneSpec(embed_dim=0), r"BackboneSpec.embed_dim must be an integer >= 1, got 0"),
+    (lambda: BackboneSpec(n_layers=2.5), r"BackboneSpec.n_layers must be an integer >= 1, got 2.5"),
+    (lambda: BackboneSpec(embed_dim=128, n_heads=3), r"embed_dim \(128\) must be a multiple of n_heads \(3\)"),
+    (lambda: BackboneSpec(dropout=1.0), r"BackboneSpec.dropout must be in \[0, 1\), got 1.0"),
+    (lambda: BackboneSpec(dropout=float("nan")), r"dropout must be in \[0, 1\), got nan"),
+    (lambda: BackboneSpec(prompt_length=-1), r"prompt_length must be an integer >= 0"),
+    (lambda: AdapterSpec(bottleneck=0), r"AdapterSpec.bottleneck must be an integer >= 1"),
+    (lambda: HyperNetworkSpec(kernel_size=0), r"HyperNetworkSpec.kernel_size must be an integer >= 1"),
+    (lambda: HDTSpec.from_dict({"backbone": {"n_heads": 0}}), r"BackboneSpec.n_heads must be an integer >= 1"),
+])
+def test_bad_sizes_are_refused_when_the_spec_is_made_naming_the_field(build, match):
+    with pytest.raises(ValueError, match=match):
+        build()
+
+
 def test_spec_has_hydra_target():
     spec = BackboneSpec()
     assert spec._target_ == "torchrl_hdt.modules.specs.build_backbone"

@@ -117,6 +117,13 @@ def _locate(path: str, owner: str) -> Callable:
     return target
 
 
+def _at_least(spec, bound: int, *names: str) -> None:
+    for name in names:
+        value = getattr(spec, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < bound:
+            raise ValueError(f"{type(spec).__name__}.{name} must be an integer >= {bound}, got {value!r}")
+
+
 class _Spec:
     """``build(**arguments)`` calls ``_target_`` with the spec's fields (those not starting with
     ``_``) and ``arguments``, as ``hydra.utils.instantiate`` does."""
@@ -157,6 +164,14 @@ class BackboneSpec(_Spec):
     prompt_length: int = 0
     _target_: str = "torchrl_hdt.modules.specs.build_backbone"
 
+    def __post_init__(self):
+        _at_least(self, 1, "embed_dim", "n_layers", "n_heads", "context", "max_timestep")
+        _at_least(self, 0, "prompt_length")
+        if self.embed_dim % self.n_heads:
+            raise ValueError(f"BackboneSpec.embed_dim ({self.embed_dim}) must be a multiple of n_heads ({self.n_heads})")
+        if not 0 <= self.dropout < 1:
+            raise ValueError(f"BackboneSpec.dropout must be in [0, 1), got {self.dropout}")
+
     def build(self, obs_dim: int, act_dim: int) -> nn.Module:
         return self._call_target(obs_dim=obs_dim, act_dim=act_dim)
 
@@ -173,6 +188,7 @@ class AdapterSpec(_Spec):
     def __post_init__(self):
         if self.kind not in ("adapter", "ia3", "none"):
             raise ValueError(f"adapter kind must be 'adapter', 'ia3' or 'none', got {self.kind!r}")
+        _at_least(self, 1, "bottleneck")
 
     def build(self, backbone: nn.Module, **kwargs) -> list[nn.Module]:
         """Injects the adapters into ``backbone``'s blocks; returns them."""
@@ -189,6 +205,9 @@ class HyperNetworkSpec(_Spec):
     kernel_size: int = 3
     _target_: str = "torchrl_hdt.modules.specs.build_hypernetwork"
     _recursive_: bool = False
+
+    def __post_init__(self):
+        _at_least(self, 1, "embed_dim", "z_dim", "kernel_size")
 
     def build(self, obs_dim: int, backbone: nn.Module, adapter: AdapterSpec) -> nn.Module:
         return self._call_target(obs_dim=obs_dim, backbone=backbone, adapter=adapter)
