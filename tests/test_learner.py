@@ -66,8 +66,8 @@ def test_an_offline_stage_with_the_cosine_schedule_ends_at_a_tenth(tmp_path):
                     progress=False)
         runs[schedule] = [h["lr"] for h in Stage("pretrain", tmp_path / schedule, 4).record()["history"]]
     assert runs["constant"] == [1e-3] * 4
-    # each iteration logs the rate after its last update: 3, 6, 9 and all 12 of 12
-    assert runs["cosine"] == pytest.approx([1e-3 * lr_factor(3 * i + 3, 1, 12) for i in range(4)])
+    # each iteration logs the rate its last update used: updates 2, 5, 8 and 11 (the last) of 0..11
+    assert runs["cosine"] == pytest.approx([1e-3 * lr_factor(3 * i + 2, 1, 12) for i in range(4)])
     assert runs["cosine"][-1] == pytest.approx(1e-4) and not math.isclose(runs["cosine"][1], 1e-3)
     with pytest.raises(ValueError, match="offline.lr_schedule must be one of"):
         get_training_preset("tiny").replace(offline=dict(lr_schedule="linear"))

@@ -81,6 +81,7 @@ class Learner:
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda step: lr_factor(step, warmup_steps, cosine_steps))
         self.grad_clip = grad_clip
+        self.last_lr: float | None = None  #: the learning rate the last update used
         self.autocast = resolve_autocast(autocast, self.params[0].device)
 
     def update(self, batch: TensorDictBase) -> float:
@@ -100,6 +101,7 @@ class Learner:
             loss.backward()
         if self.grad_clip:
             torch.nn.utils.clip_grad_norm_(self.params, self.grad_clip)
+        self.last_lr = self.optimizer.param_groups[0]["lr"]  # what this update used (logged)
         self.optimizer.step()
         self.scheduler.step()
         return float(loss.detach())

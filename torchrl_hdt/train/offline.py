@@ -67,7 +67,7 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     def step(_: int) -> dict:
         actor.train()
         losses = [learner.update(sampler.sample()) for _ in range(cfg.offline.updates_per_iteration)]
-        return {"loss": sum(losses) / len(losses), "lr": learner.scheduler.get_last_lr()[0]}
+        return {"loss": sum(losses) / len(losses), "lr": learner.last_lr}  # the iteration's last update's
 
     torch.manual_seed(seed)
     main = rank == 0  # writes the checkpoints and logs; every rank reads them on resume
