@@ -141,10 +141,12 @@ def test_collects_layout_noise_and_demos(tmp_path):
     assert not torch.equal(episodes["observation"][0], episodes["observation"][1])
 
 
-def test_rerun_is_noop_and_settings_are_checked(tmp_path):
-    run(tmp_path)
+def test_rerun_is_noop_and_settings_are_checked(tmp_path, capsys):
+    run(tmp_path, progress=True)
+    assert "collect toy" in capsys.readouterr().err  # the progress bar
     before = (tmp_path / "stats.json").read_text()
-    assert run(tmp_path)["steps"] == 0
+    assert run(tmp_path, progress=True)["steps"] == 0
+    assert "collect" not in capsys.readouterr().err  # nothing to collect: no empty bar
     assert (tmp_path / "stats.json").read_text() == before
     with pytest.raises(ValueError, match="other settings.*noise"):
         run(tmp_path, noise=0.3)

@@ -378,7 +378,7 @@ def _collect(suite: Suite, root: Path, meta: dict, chosen: list[Task], overwrite
     total = sum(sum(job["parts"].values()) for job in jobs)
     start = time.perf_counter()
     try:
-        with tqdm(total=total, unit="episode", desc=f"collect {suite.name}", disable=not progress) as bar:
+        with tqdm(total=total, unit="episode", desc=f"collect {suite.name}", disable=not (progress and jobs)) as bar:
             steps = _run_jobs(jobs, workers, bar)
     except OSError as e:
         if e.errno != errno.ENOSPC:
