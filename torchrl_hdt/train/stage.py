@@ -40,7 +40,7 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import torch
 from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
@@ -156,7 +156,7 @@ class Stage:
         record = self._read(state)
         return None if record is None else record.state_dict()
 
-    def set_aside_if_stale(self, also: tuple = ()) -> Path | None:
+    def set_aside_if_stale(self, also: Iterable[str | Path] = ()) -> Path | None:
         """Moves a checkpoint that :meth:`run` would refuse (made from other values than this
         stage's ``made_from``), the one before it and the paths in ``also`` (e.g. the logs of the run
         that made it) into ``<directory>/made-from-<what>-<value>/`` (``<what>`` a ``made_from``
