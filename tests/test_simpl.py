@@ -1,6 +1,9 @@
 """SiMPL: its losses learn on a fixed batch, the hierarchical policy, both offline stages and the
 online fine-tuning through the runner (PointMaze, seconds), which changes only the high-level
-actor and critics, resumes, and refuses meta-IL and bad input."""
+actor and critics, resumes (setting meta-training of shorter skills aside), and refuses meta-IL
+and bad input."""
+import shutil
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -14,8 +17,8 @@ from torchrl_hdt.baselines.simpl_specs import SimplSpec, get_simpl_preset
 from torchrl_hdt.collectors.online import make_rollout_env
 from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.methods import get_method
-from torchrl_hdt.train.stage import Stage
 from torchrl_hdt.train.runner import run_adaptation
+from torchrl_hdt.train.stage import Stage
 
 T, TASK, OBS, ACT = 20, "s3_2-g1_1", 4, 2
 CFG = get_training_preset("tiny").replace(model="simpl", lfo=dict(episodes_per_iteration=2, greedy_episodes=1),
@@ -211,8 +214,6 @@ def test_the_offline_stages_run_on_the_device_and_resume(simpl, caplog):
 def test_skills_trained_further_set_the_meta_training_aside_and_it_runs_anew(simpl, tmp_path, caplog):
     """The skills extend in place, so meta-training fit to the shorter ones is moved, with the
     directory's logs, never read back against the longer skills (nor refused)."""
-    import shutil
-
     root, off = simpl
     shutil.copytree(root, tmp_path, dirs_exist_ok=True)  # the fixture's run stays as it is
     directory = tmp_path / "checkpoints" / f"simpl-{off.key}"
