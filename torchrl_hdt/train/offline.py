@@ -108,7 +108,12 @@ def train_hypernetwork(backbone: nn.Module, hypernet: nn.Module, dataset: Expert
     return fit_offline("hypernet", actor, [hypernet], dataset, cfg, cfg.offline.hypernet_iterations,
                        directory, seed, logger, progress, tasks, demos_from=cfg.offline.hypernet_demos,
                        demo_crop=cfg.offline.hypernet_demo_crop,
-                       made_from={"pretrain_iterations": cfg.offline.pretrain_iterations})
+                       made_from=_made_from(cfg.offline.pretrain_iterations))
+
+
+def _made_from(pretrain_iterations: int) -> dict:
+    """What the hypernetwork stage records of the DT it is fit to (its directory's key leaves it out)."""
+    return {"pretrain_iterations": pretrain_iterations}
 
 
 def set_aside_stale_hypernetwork(directory: str | Path, pretrain_iterations: int) -> Path | None:
@@ -125,5 +130,5 @@ def set_aside_stale_hypernetwork(directory: str | Path, pretrain_iterations: int
         True
     """
     directory = Path(directory)
-    stage = Stage("hypernet", directory, 0, progress=False, made_from={"pretrain_iterations": pretrain_iterations})
+    stage = Stage("hypernet", directory, 0, progress=False, made_from=_made_from(pretrain_iterations))
     return stage.set_aside_if_stale(also=[directory / "logs"])
