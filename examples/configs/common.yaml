@@ -2,7 +2,7 @@
 # The pipeline settings (data, offline, il, lfo, eval, log, context, device, ...) come from the
 # training preset (torchrl_hdt.train.config.TRAINING_PRESETS), the model from the model preset
 # (torchrl_hdt.presets.MODEL_PRESETS); see every key: python examples/meta_lfo.py --help
-suite: pointmaze          # task suite: pointmaze or metaworld-ml45
+suite: pointmaze          # task suite: pointmaze, metaworld-ml45 or metaworld-ml45-one-goal
 init: hypernet            # adapter initialisation: hypernet (HDT) or random (HDT-Rand)
 seeds: [0]                # adaptation seeds (data efficiency: mean of the two smallest over seeds)
 tasks: []                 # test task names (default: every test task), e.g. tasks=[s3_2-g1_1]

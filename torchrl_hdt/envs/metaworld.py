@@ -44,6 +44,7 @@ from torchrl_hdt.io import atomic_path
 __all__ = ["MetaWorldSuite", "MetaWorldExpert"]
 
 _BENCHMARKS = ("ML1", "ML10", "ML45")
+_GOALS = ("per-episode", "per-task")
 _GOAL = slice(36, 39)
 
 
@@ -232,6 +233,13 @@ class MetaWorldSuite(Suite):
             the one the paper's ``return > 300`` criterion is scaled for) or ``"v1"``.
         patched_experts: fix the four press experts that overshoot their goal (see
             :class:`MetaWorldExpert`); ``False`` gives metaworld's scripted policies unchanged.
+        goals: ``"per-episode"`` (metaworld's meta-learning protocol: every reset draws one of the
+            task's 50 goal variations, so a demonstration's hidden goal is not the next episode's) or
+            ``"per-task"`` (every episode of a task, its demonstration, training episodes and
+            evaluation alike, runs the task's first variation: one task is one goal, as Prompt-DT's
+            Meta-World code builds its tasks, ``env.set_task(task)`` once; a reset then starts from
+            the same state every time, and the episodes differ by the actions taken). The suite's
+            name gets ``-one-goal`` (registered: ``metaworld-ml45-one-goal``).
 
     Examples:
         >>> from torchrl_hdt.envs.suite import get_suite
@@ -250,13 +258,15 @@ class MetaWorldSuite(Suite):
 
     def __init__(self, benchmark: str = "ML45", task_name: str | None = None, seed: int = 0,
                  max_episode_steps: int = 200, reward_function_version: str = "v2",
-                 patched_experts: bool = True):
+                 patched_experts: bool = True, goals: str = "per-episode"):
         if benchmark not in _BENCHMARKS:
             raise ValueError(f"benchmark must be one of {_BENCHMARKS}, got {benchmark!r}")
         if (benchmark == "ML1") != (task_name is not None):
             raise ValueError("task_name is required for ML1 and only for ML1")
         if reward_function_version not in ("v1", "v2"):
             raise ValueError(f"reward_function_version must be 'v1' or 'v2', got {reward_function_version!r}")
+        if goals not in _GOALS:
+            raise ValueError(f"goals must be one of {_GOALS}, got {goals!r}")
         if benchmark == "ML1":
             import metaworld
 
@@ -268,7 +278,8 @@ class MetaWorldSuite(Suite):
         self.max_episode_steps = max_episode_steps
         self.reward_function_version = reward_function_version
         self.patched_experts = patched_experts
-        self.name = f"metaworld-{benchmark.lower()}"
+        self.goals = goals
+        self.name = f"metaworld-{benchmark.lower()}" + ("-one-goal" if goals == "per-task" else "")
 
     def _benchmark(self):
         return _load_benchmark(self.benchmark, self.task_name, self.seed)
@@ -300,7 +311,7 @@ class MetaWorldSuite(Suite):
             num_envs: a batch of that many envs of the task as one env (see
                 :func:`~torchrl_hdt.envs.suite.wrap_gym`).
             variation: index of the goal variation to use at every reset (see :meth:`variations`);
-                ``None`` draws a new one at every reset.
+                ``None``: the suite's ``goals`` (a new one at every reset, or the first).
             max_episode_steps: episode length, defaults to the suite's.
             render_mode: gymnasium's ``render_mode`` (``"rgb_array"`` for videos, see
                 :mod:`torchrl_hdt.record.videos`; MuJoCo renders headless with ``MUJOCO_GL=egl``).
@@ -314,6 +325,8 @@ class MetaWorldSuite(Suite):
         variations = self.variations(task)
         if variation is not None and not 0 <= variation < len(variations):
             raise ValueError(f"variation must be in [0, {len(variations)}), got {variation}")
+        if variation is None and self.goals == "per-task":
+            variation = 0
         bench = self._benchmark()
         classes = bench.train_classes if task.split == "train" else bench.test_classes
         steps = max_episode_steps or self.max_episode_steps
@@ -342,5 +355,6 @@ class MetaWorldSuite(Suite):
 
 
 register_suite("metaworld-ml45", functools.partial(MetaWorldSuite, "ML45"))
+register_suite("metaworld-ml45-one-goal", functools.partial(MetaWorldSuite, "ML45", goals="per-task"))
 register_suite("metaworld-ml10", functools.partial(MetaWorldSuite, "ML10"))
 register_suite("metaworld-ml1", lambda task_name, **kwargs: MetaWorldSuite("ML1", task_name=task_name, **kwargs))
