@@ -93,8 +93,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     is_override = [not a.startswith("-") and OVERRIDE.match(a) and ("=" in a or a.startswith("~")) for a in argv]
     overrides = [a for a, o in zip(argv, is_override) if o]
     p = argparse.ArgumentParser(prog="python -m torchrl_hdt.reproduce", description=__doc__.split("\n")[0])
-    p.add_argument("--suite", default="pointmaze", help="pointmaze, metaworld-ml45 or metaworld-ml45-one-goal (one goal variation per task) "
-                                                  "(default: pointmaze)")
+    p.add_argument("--suite", default="pointmaze",
+                   help="pointmaze, metaworld-ml45 or metaworld-ml45-one-goal (one goal variation per task; "
+                        "default: pointmaze)")
     p.add_argument("--scale", default="small", choices=SCALES, help="training preset and model size (default: small)")
     p.add_argument("--observation", default="", choices=("", *OBSERVATIONS),
                    help="PointMaze: goal-observable (default) or goal-hidden; Meta-World is goal-hidden")
