@@ -174,6 +174,10 @@ def test_the_ml45_cpu_scale_plans_its_own_run_directory(tmp_path):
     p = plan(parse_args(["--suite", "metaworld-ml45", "--scale", "ml45-cpu", "--run-dir", str(tmp_path)]))
     assert p.base.offline.pretrain_iterations == 400 and p.base.model == "hdt-small"
     assert p.root.name == "metaworld-ml45-goal-hidden-ml45-cpu" and len(p.tasks) == 5
+    one_goal = plan(parse_args(["--suite", "metaworld-ml45-one-goal", "--scale", "ml45-cpu", "--split", "validation",
+                                "--run-dir", str(tmp_path)]))
+    assert one_goal.root.name == "metaworld-ml45-one-goal-goal-hidden-ml45-cpu"  # never the other suite's
+    assert one_goal.suite.goals == "per-task" and len(one_goal.tasks) == 9
     assert not any(tmp_path.iterdir())  # planning writes nothing
 
 
