@@ -88,6 +88,7 @@ def test_variations(suite):
 
 
 def test_one_goal_per_task():
+    """goals="per-task": every reset of a task, any seed, any batch, runs its first goal variation."""
     suite = get_suite("metaworld-ml45-one-goal", max_episode_steps=50)
     assert suite.name == "metaworld-ml45-one-goal" and suite.goals == "per-task"
     assert [t.name for t in suite.tasks] == [t.name for t in get_suite("metaworld-ml45").tasks]
