@@ -87,21 +87,21 @@ def test_variations(suite):
     assert len(torch.unique(resets[:, 36:39], dim=0)) > 1  # a new goal at reset
 
 
-def test_one_goal_per_task():
+def test_one_goal_per_task(suite):
     """goals="per-task": every reset of a task, any seed, any batch, runs its first goal variation."""
-    suite = get_suite("metaworld-ml45-one-goal", max_episode_steps=50)
-    assert suite.name == "metaworld-ml45-one-goal" and suite.goals == "per-task"
-    assert [t.name for t in suite.tasks] == [t.name for t in get_suite("metaworld-ml45").tasks]
+    one_goal = get_suite("metaworld-ml45-one-goal", max_episode_steps=50)
+    assert one_goal.name == "metaworld-ml45-one-goal" and one_goal.goals == "per-task"
+    assert [t.name for t in one_goal.tasks] == [t.name for t in suite.tasks]
     goals = []
     for seed in (0, 1, 2):  # different episode seeds, batched envs too: one goal, the first variation's
-        env = suite.make_env("push-v3", seed=seed, num_envs=2)
+        env = one_goal.make_env("push-v3", seed=seed, num_envs=2)
         goals += [td["expert_observation"][:, 36:39] for td in (env.reset(), env.reset())]
     goals = torch.cat(goals)
     assert torch.equal(goals, goals[:1].expand_as(goals))
-    pinned = MetaWorldSuite("ML45", max_episode_steps=50).make_env("push-v3", variation=0).reset()
+    pinned = suite.make_env("push-v3", variation=0).reset()
     assert torch.equal(goals[0], pinned["expert_observation"][36:39])
     # a variation given still wins over the suite's
-    other = suite.make_env("push-v3", seed=0, variation=7).reset()["expert_observation"][36:39]
+    other = one_goal.make_env("push-v3", seed=0, variation=7).reset()["expert_observation"][36:39]
     assert not torch.equal(other, goals[0])
     assert MetaWorldSuite("ML10", goals="per-task").name == "metaworld-ml10-one-goal"
     with pytest.raises(ValueError, match="goals must be one of"):

@@ -44,7 +44,7 @@ from torchrl_hdt.io import atomic_path
 __all__ = ["MetaWorldSuite", "MetaWorldExpert"]
 
 _BENCHMARKS = ("ML1", "ML10", "ML45")
-_GOALS = ("per-episode", "per-task")
+_GOAL_DRAWS = ("per-episode", "per-task")
 _GOAL = slice(36, 39)
 
 
@@ -265,8 +265,8 @@ class MetaWorldSuite(Suite):
             raise ValueError("task_name is required for ML1 and only for ML1")
         if reward_function_version not in ("v1", "v2"):
             raise ValueError(f"reward_function_version must be 'v1' or 'v2', got {reward_function_version!r}")
-        if goals not in _GOALS:
-            raise ValueError(f"goals must be one of {_GOALS}, got {goals!r}")
+        if goals not in _GOAL_DRAWS:
+            raise ValueError(f"goals must be one of {_GOAL_DRAWS}, got {goals!r}")
         if benchmark == "ML1":
             import metaworld
 
