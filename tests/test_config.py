@@ -64,7 +64,7 @@ def test_every_nested_field_is_accounted_for():
     assert leaves - set(FLAT.values()) == {"il.lr", "log.logger", "log.videos", "lfo.collector_workers",
                                            "offline.hypernet_demos", "offline.hypernet_demo_crop",
                                            "offline.lr_schedule",
-                                           "data.episode_starts", "lfo.exploration", "lfo.noise_std",
+                                           "data.episode_starts", "data.validation_set", "lfo.exploration", "lfo.noise_std",
                                            "lfo.returns_to_go"}
 
 

@@ -4,6 +4,8 @@ The first run builds ``metaworld.ML45(seed=0)`` (about 40 s) and caches it on di
 about 20 s.
 """
 import pickle
+import re
+from pathlib import Path
 
 import metaworld
 import pytest
@@ -14,6 +16,7 @@ from torchrl.envs import SerialEnv
 from torchrl_hdt.envs.metaworld import MetaWorldSuite, _load_benchmark
 from torchrl_hdt.envs.expert_quality import expert_quality
 from torchrl_hdt.envs.suite import get_suite, seed_episodes
+from torchrl_hdt.train.protocol import task_splits
 
 ML45_TEST = ["bin-picking-v3", "box-close-v3", "hand-insert-v3", "door-lock-v3", "door-unlock-v3"]
 
@@ -107,6 +110,31 @@ def test_one_goal_per_task(suite):
     with pytest.raises(ValueError, match="goals must be one of"):
         MetaWorldSuite("ML45", goals="per-demo")
 
+
+
+def _object_files(env_cls) -> set[str]:
+    """The model file of a metaworld env and the object assets it includes (shared ones left out)."""
+    path = env_cls().model_name
+    included = re.findall(r'include file="([^"]+)"', Path(path).read_text())
+    return {Path(path).name} | {Path(i).name for i in included
+                                if "objects/assets" in i and "dependencies" not in i and "xyz_base" not in i}
+
+
+def test_novel_objects_validation_set(suite):
+    """ML45's "novel-objects" validation tasks: no training task left in train has their model file or
+    any of their objects (as 4 of the 5 test envs have none a training task has)."""
+    bench = _load_benchmark("ML45", None, 0)
+    held = suite.validation_sets["novel-objects"]
+    assert len(held) == 9 and set(held) <= set(bench.train_classes)
+    rest = set().union(*(_object_files(c) for n, c in bench.train_classes.items() if n not in held))
+    assert all(not _object_files(bench.train_classes[n]) & rest for n in held)
+    novel_tests = [n for n, c in bench.test_classes.items() if not _object_files(c) & rest]
+    assert novel_tests == [n for n in ML45_TEST if n != "hand-insert-v3"]  # its table with a hole is sweep-into's
+    drawn = [t.name for t in task_splits(suite)["validation"]]
+    assert {"door-open-v3", "drawer-close-v3", "faucet-open-v3"} <= set(drawn)  # the draw holds out siblings:
+    assert {"door-close-v3", "drawer-open-v3", "faucet-close-v3"} <= set(bench.train_classes) - set(drawn)
+    assert get_suite("metaworld-ml45-one-goal").validation_sets == suite.validation_sets
+    assert MetaWorldSuite("ML10").validation_sets == {}
 
 @pytest.mark.parametrize("kind", ["flat", "feature_dim"])
 def test_episode_success_criterion(suite, kind):

@@ -33,6 +33,27 @@ def test_fewer_training_tasks_spread_over_the_training_split():
         task_splits(suite, n_train=-1)
 
 
+def test_a_named_validation_set_replaces_the_draw():
+    suite = get_suite("metaworld-ml45")
+    drawn, named = task_splits(suite), task_splits(suite, validation_set="novel-objects")
+    held = [t.name for t in named["validation"]]
+    assert held == [n for n in (t.name for t in suite.tasks_in("train")) if n in suite.validation_sets["novel-objects"]]
+    assert len(held) == 9 and held != [t.name for t in drawn["validation"]]
+    assert {t.name for t in named["train"]} == {t.name for t in suite.tasks_in("train")} - set(held)
+    assert named["test"] == drawn["test"]
+    listed = task_splits(suite, validation_set="reach-v3,push-v3")  # or task names, comma-separated
+    assert [t.name for t in listed["validation"]] == ["push-v3", "reach-v3"] and len(listed["train"]) == 43
+    assert task_splits(suite, 9, validation_set="novel-objects") == named
+    for bad, match in (("novel-object", "named sets: novel-objects"), ("reach-v3,reach-v3", "distinct"),
+                       ("bin-picking-v3", "not training tasks: \\['bin-picking-v3'\\]")):
+        with pytest.raises(ValueError, match=match):
+            task_splits(suite, validation_set=bad)
+    with pytest.raises(ValueError, match="leave n_validation at -1"):
+        task_splits(suite, 3, validation_set="novel-objects")
+    with pytest.raises(ValueError, match="fewer than all"):
+        task_splits(suite, validation_set=",".join(t.name for t in suite.tasks_in("train")))
+
+
 def test_validation_size():
     assert [validation_size(n) for n in (0, 1, 2, 10, 50)] == [0, 0, 1, 2, 10]
 
@@ -54,7 +75,8 @@ def test_settings_key_changes_with_any_setting():
     assert len({settings_key(cfg), settings_key(cfg.replace(offline=dict(lr=0.5))), settings_key(cfg, "x")}) == 3
 
 
-def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch):
+@pytest.mark.parametrize("validation_set", ["", "s3_3-g1_1,s3_3-g1_2"])
+def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch, validation_set):
     from torchrl_hdt.data import sampler as sampler_module
     from torchrl_hdt.train import pipeline
 
@@ -66,9 +88,11 @@ def test_offline_stages_never_see_validation_tasks(tmp_path, monkeypatch):
         seen.append({t.name for t in self.tasks})
 
     monkeypatch.setattr(sampler_module.MultiTaskSampler, "__init__", recording_init)
-    cfg = get_training_preset("tiny")
+    cfg = get_training_preset("tiny").replace(data={"validation_set": validation_set})
     suite = get_suite("pointmaze")
-    splits = task_splits(suite)
+    splits = task_splits(suite, validation_set=validation_set)
+    if validation_set:  # the named tasks are the held-out ones
+        assert [t.name for t in splits["validation"]] == validation_set.split(",")
     off = pipeline.run_offline("pointmaze", cfg, tmp_path, tmp_path / "data", workers=1, progress=False,
                                suite_kwargs={"max_episode_steps": 20})
     validation = {t.name for t in splits["validation"] + splits["new-starts"]}

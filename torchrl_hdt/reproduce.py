@@ -196,7 +196,7 @@ def plan(args) -> Plan:
         suite_kwargs["max_episode_steps"] = args.episode_steps
     base = compose_pipeline(args.scale, args.overrides)
     suite = get_suite(args.suite, **suite_kwargs)
-    splits = task_splits(suite, base.data.validation_tasks)
+    splits = task_splits(suite, base.data.validation_tasks, validation_set=base.data.validation_set)
     tasks = [t.name for t in splits[args.split]]
     if not tasks:
         raise ValueError(f"{args.suite} has no {args.split} tasks (new-starts: PointMaze only)")

@@ -76,7 +76,7 @@ def expert_data(suite_name: str, cfg: PipelineConfig, data_dir: str | Path, work
             suite_kwargs=suite_kwargs, **cfg.data.collect_kwargs())
     dataset = ExpertDataset(data_dir)
     dataset.verify(hashes=True)
-    splits = task_splits(suite, cfg.data.validation_tasks, n_train=cfg.data.offline_tasks)
+    splits = task_splits(suite, **cfg.data.split_kwargs())
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
     return suite, dataset, splits, train, {k: v for k, v in dataset.meta.items() if k != "task_names"}
 

@@ -215,6 +215,15 @@ class MetaWorldExpert(TensorDictModuleBase):
         return tensordict
 
 
+#: ML45 training tasks whose objects no other training task has once these are held out (assembly
+#: and disassemble share a nut and peg; each other one has its own: ball and hoop, dial, hammer and
+#: nail, lever, the hole, shelf, ball and goal): held out together, a validation split for the test
+#: tasks' shift, 4 of whose 5 envs have objects no training task has, which the seeded draw of
+#: siblings (door-open beside door-close, push beside push-back, ...) cannot show
+_NOVEL_OBJECTS = ("assembly-v3", "basketball-v3", "dial-turn-v3", "disassemble-v3", "hammer-v3", "lever-pull-v3",
+                  "pick-out-of-hole-v3", "shelf-place-v3", "soccer-v3")
+
+
 class MetaWorldSuite(Suite):
     """A Meta-World meta-learning benchmark (ML45, ML10 or ML1) as a task suite.
 
@@ -240,6 +249,9 @@ class MetaWorldSuite(Suite):
             Meta-World code builds its tasks, ``env.set_task(task)`` once; a reset then starts from
             the same state every time, and the episodes differ by the actions taken). The suite's
             name gets ``-one-goal`` (registered: ``metaworld-ml45-one-goal``).
+
+    ML45's ``validation_sets`` holds ``"novel-objects"`` (``data.validation_set=novel-objects``):
+    9 training tasks whose objects no remaining training task has, the test tasks' kind of shift.
 
     Examples:
         >>> from torchrl_hdt.envs.suite import get_suite
@@ -280,6 +292,7 @@ class MetaWorldSuite(Suite):
         self.patched_experts = patched_experts
         self.goals = goals
         self.name = f"metaworld-{benchmark.lower()}" + ("-one-goal" if goals == "per-task" else "")
+        self.validation_sets = {"novel-objects": _NOVEL_OBJECTS} if benchmark == "ML45" else {}
 
     def _benchmark(self):
         return _load_benchmark(self.benchmark, self.task_name, self.seed)

@@ -75,6 +75,10 @@ class Suite(abc.ABC):
     #: where training episodes may start (``make_env(..., start=...)``): ``"task"``, the task's own
     #: start; PointMaze also offers ``"any"`` (a free cell drawn at every reset)
     starts: tuple[str, ...] = ("task",)
+    #: named validation splits (``{name: training task names}``) for a shift the seeded draw of
+    #: :func:`~torchrl_hdt.train.protocol.task_splits` cannot show, chosen by
+    #: ``PipelineConfig.data.validation_set`` (ML45: ``"novel-objects"``)
+    validation_sets: dict[str, tuple[str, ...]] = {}
     obs_dim: int
     act_dim: int
     max_episode_steps: int

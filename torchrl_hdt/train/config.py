@@ -126,6 +126,10 @@ class DataConfig(_Group):
     #: training tasks held out of both offline stages as the validation split (where adaptation
     #: settings are tuned); -1: a fifth of them (PointMaze 10 of 50, ML45 9 of 45)
     validation_tasks: int = -1
+    #: instead of the seeded draw: one of the suite's named validation splits (ML45:
+    #: "novel-objects", training tasks whose objects no other training task has) or comma-separated
+    #: training task names; "" draws ``validation_tasks`` of them
+    validation_set: str = ""
     #: training tasks the offline stages learn from, spread evenly over the rest of the training
     #: split (0: all of them; 10: the paper's "HDT-small-train" ablation)
     offline_tasks: int = 0
@@ -137,6 +141,10 @@ class DataConfig(_Group):
     #: task's start): the DT then learns to reach a goal from every cell, as unseen tasks from other
     #: start cells need
     episode_starts: Literal["task", "any"] = "task"
+
+    def split_kwargs(self) -> dict:
+        """These settings as :func:`~torchrl_hdt.train.protocol.task_splits`' arguments."""
+        return dict(n_validation=self.validation_tasks, n_train=self.offline_tasks, validation_set=self.validation_set)
 
     def collect_kwargs(self) -> dict:
         """These settings as :func:`~torchrl_hdt.data.collect.collect`'s arguments."""

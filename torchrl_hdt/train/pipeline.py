@@ -86,7 +86,7 @@ def adaptation_tasks(suite: Suite, cfg: PipelineConfig, names: str | list[str] =
     checked before any work starts: unknown names, repeats and tasks the offline stages train on
     (adapting to those is not adaptation) are refused; validation tasks are allowed."""
     names = [n for n in (names.split(",") if isinstance(names, str) else names) if n]
-    splits = task_splits(suite, cfg.data.validation_tasks, n_train=cfg.data.offline_tasks)
+    splits = task_splits(suite, **cfg.data.split_kwargs())
     if not names:
         return [t.name for t in splits["test"]]
     if len(set(names)) != len(names):
@@ -203,7 +203,7 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     barrier()
     dataset = ExpertDataset(data_dir)
     dataset.verify(hashes=is_main())  # every byte trained on or adapted from is the one collected
-    splits = task_splits(suite, cfg.data.validation_tasks, n_train=cfg.data.offline_tasks)
+    splits = task_splits(suite, **cfg.data.split_kwargs())
     train = [t for t in splits["train"] if t.name in {d.name for d in dataset.tasks("train")}]
     spec = get_model(cfg.model)
     torch.manual_seed(seed)  # the initial weights are the seed's, whatever drew random numbers before

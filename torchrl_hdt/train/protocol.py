@@ -57,7 +57,7 @@ def evenly_spaced(items: list, n: int) -> list:
 
 
 def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0,
-                n_train: int = 0) -> dict[str, list[Task]]:
+                n_train: int = 0, validation_set: str = "") -> dict[str, list[Task]]:
     """``{"train": [...], "validation": [...], "test": [...], "new-starts": [...]}``: the
     validation tasks are drawn (seeded, without replacement) from the suite's training tasks and
     removed from "train"; "new-starts" are the suite's own (none but PointMaze's).
@@ -70,6 +70,9 @@ def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0,
         n_train: keep only this many training tasks, spread evenly over the rest (0: all of them;
             ``PipelineConfig.data.offline_tasks``, the paper's "HDT-small-train" ablation); the ones
             left out are in no split.
+        validation_set: instead of the draw, these training tasks: a name of
+            ``suite.validation_sets`` or comma-separated task names ("": the draw). ``n_validation``
+            must then be negative or their number.
 
     Examples:
         >>> from torchrl_hdt.envs.suite import get_suite
@@ -78,17 +81,37 @@ def task_splits(suite: Suite, n_validation: int | None = None, seed: int = 0,
         {'train': 40, 'validation': 10, 'test': 10, 'new-starts': 10}
         >>> set(splits["train"]).isdisjoint(splits["validation"])
         True
+        >>> [t.name for t in task_splits(get_suite("pointmaze"), validation_set="s3_3-g1_1")["validation"]]
+        ['s3_3-g1_1']
     """
     train, test = suite.tasks_in("train"), suite.tasks_in("test")
-    n = validation_size(len(train)) if n_validation is None or n_validation < 0 else int(n_validation)
-    if not 0 <= n < len(train):
-        raise ValueError(f"n_validation must be in [0, {len(train)}) (the suite's training tasks), got {n}")
-    held = set(np.random.default_rng([seed, 0x5A11D]).choice(len(train), size=n, replace=False).tolist())
+    if validation_set:
+        held = _named_validation(suite, train, validation_set)
+        if n_validation is not None and n_validation >= 0 and n_validation != len(held):
+            raise ValueError(f"n_validation={n_validation} but validation_set {validation_set!r} names {len(held)} "
+                             f"tasks: leave n_validation at -1")
+    else:
+        n = validation_size(len(train)) if n_validation is None or n_validation < 0 else int(n_validation)
+        if not 0 <= n < len(train):
+            raise ValueError(f"n_validation must be in [0, {len(train)}) (the suite's training tasks), got {n}")
+        held = set(np.random.default_rng([seed, 0x5A11D]).choice(len(train), size=n, replace=False).tolist())
     if n_train < 0:
         raise ValueError(f"n_train must be >= 0 (0: every training task), got {n_train}")
     return {"train": evenly_spaced([t for i, t in enumerate(train) if i not in held], n_train),
             "validation": [t for i, t in enumerate(train) if i in held], "test": test,
             "new-starts": suite.tasks_in("new-starts")}
+
+
+def _named_validation(suite: Suite, train: list[Task], validation_set: str) -> set[int]:
+    """The indices into ``train`` of a named (or listed) validation split, every name checked."""
+    names = suite.validation_sets.get(validation_set) or tuple(n for n in validation_set.split(",") if n)
+    index = {t.name: i for i, t in enumerate(train)}
+    unknown = [n for n in names if n not in index]
+    if unknown or len(set(names)) != len(names) or len(names) >= len(train):
+        named = f"; named sets: {', '.join(suite.validation_sets)}" if suite.validation_sets else ""
+        raise ValueError(f"validation_set {validation_set!r} must name distinct training tasks of {suite.name!r}, "
+                         f"fewer than all {len(train)} (not training tasks: {unknown}){named}")
+    return {index[n] for n in names}
 
 
 def episode_seeds(seed: int, task_id: int, stage: str, iteration: int, n_envs: int) -> list[int]:
