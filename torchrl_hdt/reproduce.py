@@ -109,8 +109,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="seeds of the expert data and offline models: each draws both anew, rows pool them and "
                         "their ± is over the models (default: 0)")
     p.add_argument("--split", default="test", choices=SPLITS[1:],
-                   help="the tasks reported (default: test; new-starts: PointMaze's held-out tasks from start "
-                        "cells in neither split, a validation split for that shift)")
+                   help="the tasks reported (default: test; validation: training tasks held out of both offline "
+                        "stages, drawn, or data.validation_set=novel-objects for ML45's tasks with objects no "
+                        "training task has; new-starts: PointMaze's held-out tasks from start cells in neither "
+                        "split, a validation split for that shift)")
     p.add_argument("--tasks", default="", help="comma-separated subset of the split's tasks")
     p.add_argument("--train-tasks", type=int, default=10, help="training tasks evaluated for the Train column")
     p.add_argument("--il-curve", nargs="*", type=int, default=[], help="meta-IL update counts evaluated too")
