@@ -118,6 +118,9 @@ def test_summary_reads_stored_rows(run, tmp_path):
                           timeout=120).stdout
     for observation, split in stored:  # one table per stored comparison, headed by what it is of
         assert f"## pointmaze, {observation}, small scale, {split} tasks" in text
+    other = subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--summary", "--json",
+                            "--docs", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert json.loads(other.stdout)["rows"] == rows  # another directory's stored tables, its rows only
 
 
 def test_explore_rolls_out_each_exploration_with_the_trained_models(run):

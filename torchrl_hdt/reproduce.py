@@ -130,7 +130,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     p.add_argument("--docs", nargs="?", const=DOCS, default=None, type=Path, metavar="DIR",
                    help="also merge this run's rows, tables and figures into DIR (default: docs/results/reproduce/, "
-                        "which --summary reads)")
+                        "which --summary reads; --summary --docs DIR reads DIR's)")
     p.add_argument("--summary", action="store_true", help="print the stored tables, train nothing")
     p.add_argument("--json", action="store_true", help="with --summary: one JSON object {'rows': [...]}")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -396,7 +396,7 @@ def main(argv=None) -> None:
     args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     if args.summary:
-        rows = summary_rows(DOCS, args.suite)
+        rows = summary_rows(args.docs or DOCS, args.suite)
         if args.json:
             print(json.dumps({"rows": rows}, indent=1))
             return
