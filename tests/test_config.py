@@ -64,8 +64,8 @@ def test_every_nested_field_is_accounted_for():
     assert leaves - set(FLAT.values()) == {"il.lr", "log.logger", "log.videos", "lfo.collector_workers",
                                            "offline.hypernet_demos", "offline.hypernet_demo_crop",
                                            "offline.lr_schedule",
-                                           "data.episode_starts", "data.validation_set", "lfo.exploration", "lfo.noise_std",
-                                           "lfo.returns_to_go"}
+                                           "data.episode_starts", "data.validation_set", "lfo.exploration",
+                                           "lfo.noise_std", "lfo.returns_to_go"}
 
 
 def test_paper_preset_is_the_papers_budget():

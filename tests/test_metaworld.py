@@ -111,7 +111,6 @@ def test_one_goal_per_task(suite):
         MetaWorldSuite("ML45", goals="per-demo")
 
 
-
 def _object_files(env_cls) -> set[str]:
     """The model file of a metaworld env and the object assets it includes (shared ones left out)."""
     path = env_cls().model_name
@@ -135,6 +134,7 @@ def test_novel_objects_validation_set(suite):
     assert {"door-close-v3", "drawer-open-v3", "faucet-close-v3"} <= set(bench.train_classes) - set(drawn)
     assert get_suite("metaworld-ml45-one-goal").validation_sets == suite.validation_sets
     assert MetaWorldSuite("ML10").validation_sets == {}
+
 
 @pytest.mark.parametrize("kind", ["flat", "feature_dim"])
 def test_episode_success_criterion(suite, kind):
