@@ -258,6 +258,59 @@ def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_p
             cfg.replace(lfo=bad)
 
 
+def test_meta_lfo_keep_best_ends_on_the_adapters_whose_greedy_episodes_returned_most(setup, tmp_path, monkeypatch):
+    """``lfo.keep_best``: every iteration's greedy episode scores the adapters it ran (before that
+    iteration's updates); the stage ends on the best ones, also when it was interrupted and resumed."""
+    suite, dataset, spec, backbone, hypernet = setup
+    demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
+    greedy_returns = [5.0, 9.0, 2.0]  # iteration 1's adapters (after iteration 0's updates) are the best
+    extend, update = OnlineEpisodeBuffer.extend, Learner.update
+    cfg = CFG.replace(lfo=dict(keep_best=True, episodes_per_iteration=3, greedy_episodes=1))
+
+    def run(directory, config, die_at=None):
+        adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
+        measured, calls = [], {"n": 0}
+
+        def fake_extend(self, episodes):  # env 0 (greedy) returns what the test says
+            reward = torch.zeros_like(episodes["next", "reward"])
+            reward[0, 0, 0] = greedy_returns[len(measured)]
+            episodes.set(("next", "reward"), reward)
+            episodes.set(("next", "episode_reward"), reward.cumsum(-2))
+            measured.append([p.detach().clone() for p in adaptation.parameters()])
+            extend(self, episodes)
+
+        def dying_update(self, batch):
+            calls["n"] += 1
+            if calls["n"] == die_at:
+                raise KeyboardInterrupt
+            return update(self, batch)
+
+        monkeypatch.setattr(OnlineEpisodeBuffer, "extend", fake_extend)
+        monkeypatch.setattr(Learner, "update", dying_update)
+        try:
+            out = meta_lfo(adaptation, suite, TEST_TASK, demo, config, directory, seed=2, progress=False)
+        finally:
+            monkeypatch.setattr(OnlineEpisodeBuffer, "extend", extend)
+            monkeypatch.setattr(Learner, "update", update)
+        return out, measured, [p.detach().clone() for p in adaptation.parameters()]
+
+    out, measured, final = run(tmp_path / "kept", cfg)
+    assert [h["best_return"] for h in out["history"]] == [5.0, 9.0, 9.0]
+    assert all(torch.equal(a, b) for a, b in zip(final, measured[1]))
+    assert any(not torch.equal(a, b) for a, b in zip(measured[1], measured[2]))  # the updates moved them
+    _, plain_measured, plain = run(tmp_path / "plain", cfg.replace(lfo=dict(keep_best=False)))
+    assert any(not torch.equal(a, b) for a, b in zip(plain, plain_measured[1]))  # without it: the last update's
+    n = cfg.lfo.updates_per_iteration
+    with pytest.raises(KeyboardInterrupt):  # in the third iteration, after its greedy episode was measured
+        run(tmp_path / "resumed", cfg, die_at=2 * n + 1)
+    greedy_returns.pop(0), greedy_returns.pop(0)  # the resumed stage collects iteration 2 only
+    resumed, _, final_resumed = run(tmp_path / "resumed", cfg)
+    assert [h["best_return"] for h in resumed["history"]] == [5.0, 9.0, 9.0]
+    assert all(torch.equal(a, b) for a, b in zip(final_resumed, final))
+    with pytest.raises(ValueError, match="lfo.keep_best"):
+        cfg.replace(lfo=dict(greedy_episodes=0))
+
+
 def test_meta_lfo_gaussian_exploration_trains_on_the_collected_returns_to_go(setup, tmp_path, monkeypatch):
     """``lfo.exploration="gaussian"`` perturbs every step of the exploring envs (all flagged), and
     ``lfo.returns_to_go="collected"`` trains on the conditioning the rollouts saw (TorchRL's

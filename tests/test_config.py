@@ -65,7 +65,7 @@ def test_every_nested_field_is_accounted_for():
                                            "offline.hypernet_demos", "offline.hypernet_demo_crop",
                                            "offline.lr_schedule",
                                            "data.episode_starts", "data.validation_set", "lfo.exploration",
-                                           "lfo.noise_std", "lfo.returns_to_go"}
+                                           "lfo.noise_std", "lfo.returns_to_go", "lfo.keep_best"}
 
 
 def test_paper_preset_is_the_papers_budget():

@@ -37,6 +37,7 @@ from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.objectives import make_dt_loss
 from torchrl_hdt.train.config import LfOConfig, PipelineConfig
 from torchrl_hdt.train.learner import Learner
+from torchrl_hdt.train.keep_best import BestParameters
 from torchrl_hdt.train.protocol import episode_seeds
 from torchrl_hdt.train.selection import PRIVILEGED_RULES, imitation_mask, select_episodes
 from torchrl_hdt.train.stage import GeneratorState, Stage
@@ -187,7 +188,9 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     episodes that :func:`~torchrl_hdt.train.selection.select_episodes` picks (``lfo.train_on``),
     imitating the actions :func:`~torchrl_hdt.train.selection.imitation_mask` allows
     (``lfo.imitate_exploration``). With the reward-only rules (``"all"``, ``"top"`` and imitation
-    other than ``"successful"``) training never reads ``("next", "success")``.
+    other than ``"successful"``) training never reads ``("next", "success")``. With ``lfo.keep_best``
+    the stage ends on the adapters whose greedy episodes returned most
+    (:class:`~torchrl_hdt.train.keep_best.BestParameters`).
 
     Args:
         adaptation: from :func:`prepare_adaptation`.
@@ -206,8 +209,9 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     Returns:
         the stage result; its ``history`` has, per iteration, the collected episodes' success
         rate (``None`` where the episodes carry no success signal), mean return (and the greedy
-        ones' mean, ``greedy_return``), loss, number of updates, how many stored episodes trained
-        (``selected``) and the per-episode ``success`` flags.
+        ones' mean, ``greedy_return``; with ``lfo.keep_best`` the best of them so far,
+        ``best_return``), loss, number of updates, how many stored episodes trained (``selected``)
+        and the per-episode ``success`` flags.
     """
     if "action" in demo.keys():
         raise ValueError("meta-LfO must not see the demonstration's actions: pass it without 'action'")
@@ -235,6 +239,7 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo.lr, weight_decay=cfg.weight_decay,
                       grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
+    best = BestParameters(adaptation.trained) if cfg.lfo.keep_best else None
     needs_success = cfg.lfo.train_on in PRIVILEGED_RULES or cfg.lfo.imitate_exploration == "successful"
 
     def collect(it: int) -> TensorDictBase:
@@ -262,6 +267,8 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         buffer.extend(data)
         returns = episode_returns(data)
         greedy = returns[:n_greedy].mean().item() if n_greedy else None
+        if best is not None:  # the parameters these greedy episodes measured, before this iteration's updates
+            best.offer(greedy)
         stored = buffer.episodes if needs_success else buffer.episodes.exclude(("next", "success"))
         stored_success = episode_success(suite, stored) if needs_success else None
         selected = select_episodes(cfg.lfo.train_on, episode_returns(stored), greedy,
@@ -273,15 +280,19 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
                                                        selected, targets)) for _ in range(updates)]
         return {"success_rate": None if ok is None else ok.float().mean().item(),
                 "return": returns.mean().item(), **({"greedy_return": greedy} if n_greedy else {}),
+                **({"best_return": best.score} if best is not None else {}),
                 "loss": sum(losses) / max(1, len(losses)), "updates": len(losses),
                 "selected": int(selected.sum()), "episodes": (it + 1) * n_envs,
                 "success": None if ok is None else ok.tolist()}
 
     torch.manual_seed(seed)
     state = {"trained": adaptation.trained, "learner": learner, "buffer": buffer,
-             "generator": GeneratorState(generator)}
+             "generator": GeneratorState(generator), **({"best": best} if best is not None else {})}
     try:
-        return Stage(name, directory, cfg.lfo.iterations, cfg.checkpoint_interval, logger, progress).run(state, step)
+        result = Stage(name, directory, cfg.lfo.iterations, cfg.checkpoint_interval, logger, progress).run(state, step)
+        if best is not None:  # the checkpoint keeps the last update's parameters and the best; end on the best
+            best.restore()
+        return result
     finally:
         if collector_workers == 1:
             collector.shutdown(close_env=False)

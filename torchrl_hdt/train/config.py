@@ -240,6 +240,12 @@ class LfOConfig(_Group):
     #: current policy's own return (needed by ``train_on="improving"``); they count as online
     #: episodes like the others
     greedy_episodes: int = 0
+    #: end on the adapters of the iteration whose greedy episodes had the highest mean return
+    #: (the generated ones included), not on the last update's: updates that lose a task are
+    #: undone (reads returns only; needs ``greedy_episodes >= 1``; the state after the last
+    #: iteration's updates is never measured, so never kept; the DT methods only):
+    #: :class:`~torchrl_hdt.train.keep_best.BestParameters`
+    keep_best: bool = False
     #: processes stepping the online episodes of the DT methods (TorchRL's ``MultiSyncCollector``,
     #: each a slice of the batch; 1: ``Collector`` in this process). The same seeds give the same
     #: episodes with any number (tested), so it is part of no result's key
@@ -250,9 +256,9 @@ class LfOConfig(_Group):
         self._at_least(0, "iterations", "updates_per_iteration")
         self._positive("lr")
         n, g = self.episodes_per_iteration, self.greedy_episodes
-        if not 0 <= g < n or (self.train_on == "improving" and g == 0):
+        if not 0 <= g < n or (g == 0 and (self.train_on == "improving" or self.keep_best)):
             raise ValueError(f"lfo.greedy_episodes={g} must be in [0, {n}) (lfo.episodes_per_iteration), "
-                             "and >= 1 for lfo.train_on='improving'")
+                             "and >= 1 for lfo.train_on='improving' and lfo.keep_best")
         if not 0 < self.top_fraction <= 1:
             raise ValueError(f"lfo.top_fraction must be in (0, 1], got {self.top_fraction}")
         if not 0 <= self.eps <= 1:

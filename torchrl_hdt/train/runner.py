@@ -58,7 +58,7 @@ __all__ = ["SETTINGS", "ONLINE_KEYS", "TaskResult", "adaptation_dir", "run_adapt
 
 SETTINGS = ("no-ft", "meta-il", "meta-lfo")
 #: what :attr:`TaskResult.online` keeps of a meta-LfO iteration's history
-ONLINE_KEYS = ("episodes", "return", "greedy_return", "selected", "updates", "loss")
+ONLINE_KEYS = ("episodes", "return", "greedy_return", "best_return", "selected", "updates", "loss")
 log = logging.getLogger("torchrl_hdt")
 
 
@@ -99,7 +99,7 @@ class TaskResult:
 
 #: ``lfo`` settings added after results were stored, with the value those results ran: left out of
 #: the adaptation keys at that value
-LFO_ADDED = {"exploration": "uniform", "noise_std": 0.2, "returns_to_go": "relabeled"}
+LFO_ADDED = {"exploration": "uniform", "noise_std": 0.2, "returns_to_go": "relabeled", "keep_best": False}
 
 
 def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, setting: str,
