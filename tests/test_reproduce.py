@@ -184,6 +184,24 @@ def test_the_ml45_cpu_scale_plans_its_own_run_directory(tmp_path):
     assert not any(tmp_path.iterdir())  # planning writes nothing
 
 
+def test_an_override_a_meta_lfo_rule_would_replace_is_refused(tmp_path):
+    """The rules set lfo.train_on / imitate_exploration / greedy_episodes: overriding one of them
+    to another value fails at once (it used to be dropped silently); the rule's own value, other
+    lfo settings, or no meta-LfO setting pass."""
+    from torchrl_hdt.reproduce import parse_args, plan
+
+    def planned(*extra):
+        return plan(parse_args(["--run-dir", str(tmp_path), *extra]))
+
+    for override, rule in (("lfo.imitate_exploration=false", "reward"), ("lfo.train_on=all", "reward"),
+                           ("lfo.imitate_exploration=selected", "success"), ("lfo.greedy_episodes=2", "paper")):
+        with pytest.raises(ValueError, match=f"conflicts with the meta-LfO rule '{rule}'"):
+            planned("--rules", *{"reward": ["reward"], "success": ["reward", "success"]}.get(rule, [rule]), override)
+    assert planned("lfo.imitate_exploration=selected", "lfo.keep_best=true").base.lfo.keep_best
+    assert planned("--settings", "meta-il", "lfo.train_on=all").base.lfo.train_on == "all"
+    assert not any(tmp_path.iterdir())  # planning writes nothing
+
+
 def test_offline_seeds_draw_data_and_models_anew_and_pool_them_into_one_row(tmp_path):
     extra = ["--methods", "hdt-rand", "--settings", "meta-il", "--offline-seeds", "0", "1"]
     first = reproduce(tmp_path, *extra)

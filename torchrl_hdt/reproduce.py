@@ -177,6 +177,20 @@ def _validate(args) -> None:
         raise ValueError("--explore runs the DT-based methods only (the baselines explore their own way)")
 
 
+def _refuse_rule_overrides(overrides: list[str], base: PipelineConfig, rules: list[str]) -> None:
+    """The meta-LfO rules set ``lfo.train_on``, ``lfo.imitate_exploration`` and
+    ``lfo.greedy_episodes`` over the pipeline settings; an override of one of them that a rule
+    would replace is refused, not silently dropped."""
+    named = {o.lstrip("+").split("=", 1)[0] for o in overrides}
+    for rule in rules:
+        for field, value in rule_settings(rule, base.lfo.episodes_per_iteration).items():
+            ours = getattr(base.lfo, field)
+            if f"lfo.{field}" in named and not (type(ours) is type(value) and ours == value):
+                raise ValueError(f"lfo.{field}={ours!r} conflicts with the meta-LfO rule {rule!r}, which sets "
+                                 f"lfo.{field}={value!r} ({', '.join(f'lfo.{k}' for k in LFO_RULES[rule])} "
+                                 f"come from --rules; pick a rule, or drop the override)")
+
+
 class Plan(NamedTuple):
     """What one invocation runs, from its options (checked, nothing written yet)."""
 
@@ -197,6 +211,8 @@ def plan(args) -> Plan:
     if args.episode_steps:
         suite_kwargs["max_episode_steps"] = args.episode_steps
     base = compose_pipeline(args.scale, args.overrides)
+    if "meta-lfo" in args.settings:
+        _refuse_rule_overrides(args.overrides, base, args.rules)
     suite = get_suite(args.suite, **suite_kwargs)
     splits = task_splits(suite, base.data.validation_tasks, validation_set=base.data.validation_set)
     tasks = [t.name for t in splits[args.split]]
