@@ -2,6 +2,7 @@ import pytest
 
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.train.config import (LOGGERS, TRAINING_PRESETS, LfOConfig, PipelineConfig, get_training_preset)
+from torchrl_hdt.train.selection import LFO_RULES
 
 #: the flat settings before the groups, and where each lives now (meta-IL read lfo_lr: il.lr)
 FLAT = {"model": "model", "validation_tasks": "data.validation_tasks", "offline_tasks": "data.offline_tasks",
@@ -122,7 +123,9 @@ def test_ml45_cpu_preset_is_the_small_one_with_more_dt_and_meta_il_updates():
     assert ml45.offline.pretrain_iterations == 10 * small.offline.pretrain_iterations
     assert ml45.il.iterations == 4 * small.il.iterations == 200  # the paper's count, chosen on validation
     assert (ml45.lfo.iterations * ml45.lfo.episodes_per_iteration, ml45.lfo.lr) == (100, 1e-4)
-    back = {k: getattr(small.lfo, k) for k in ("iterations", "updates_per_iteration", "lr", "imitate_exploration")}
+    # the reward rule, which the reproduction's meta-LfO rows of this preset ran (its --rules set it)
+    assert {k: getattr(ml45.lfo, k) for k in LFO_RULES["reward"]} == LFO_RULES["reward"]
+    back = {k: getattr(small.lfo, k) for k in ("iterations", "updates_per_iteration", "lr")}
     assert ml45.replace(offline={"pretrain_iterations": small.offline.pretrain_iterations},
                         il={"iterations": small.il.iterations}, lfo=back) == small
 

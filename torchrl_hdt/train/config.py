@@ -376,12 +376,12 @@ TRAINING_PRESETS: dict[str, PipelineConfig] = {
 }
 # Meta-World ML45 on a 2-core CPU: the small preset with 10x its DT updates (the scaling study's
 # choice), 4x its meta-IL updates (ML45 validation: 0.22 after 50, 0.66 after 200) and a gentler
-# meta-LfO (100 episodes, 400 updates at lr 1e-4, exploration not imitated: validation no-FT 0.14
-# -> 0.14, where the small preset's first 40 updates cut drawer-close's greedy return 415 -> 72);
-# README, "Meta-World ML45 on a CPU"; about 45 minutes of pre-training on one core
+# meta-LfO (100 episodes, 400 updates at lr 1e-4, the reward rule as in the small preset:
+# validation no-FT 0.14 -> 0.14, where the small preset's first 40 updates cut drawer-close's greedy
+# return 415 -> 72); README, "Meta-World ML45 on a CPU"; about 45 minutes of pre-training on one core
 TRAINING_PRESETS["ml45-cpu"] = TRAINING_PRESETS["small"].replace(
     offline={"pretrain_iterations": 400}, il={"iterations": 200},
-    lfo={"iterations": 10, "updates_per_iteration": 40, "lr": 1e-4, "imitate_exploration": False})
+    lfo={"iterations": 10, "updates_per_iteration": 40, "lr": 1e-4})
 
 
 def get_training_preset(name: str) -> PipelineConfig:
