@@ -103,7 +103,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help=f"subset of {', '.join(METHODS)} (default: all), the ablations {', '.join(ABLATIONS)} "
                         f"or the offline-RL baselines {', '.join(BASELINES)}")
     p.add_argument("--settings", nargs="+", default=["meta-il", "meta-lfo"], help="meta-il and/or meta-lfo")
-    p.add_argument("--rules", nargs="+", default=["reward"], help=f"meta-LfO rules: {', '.join(LFO_RULES)}")
+    p.add_argument("--rules", nargs="+", default=["reward"],
+                   help=f"meta-LfO rules: {', '.join(LFO_RULES)} (each sets lfo.train_on, lfo.imitate_exploration "
+                        "and lfo.greedy_episodes; overriding them otherwise is refused)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="adaptation seeds (default: 0 1 2)")
     p.add_argument("--offline-seeds", nargs="+", type=int, default=[0], metavar="SEED",
                    help="seeds of the expert data and offline models: each draws both anew, rows pool them and "
