@@ -36,8 +36,8 @@ from torchrl_hdt.modules import (PromptTuner, RolloutContext, freeze_all_but_ada
 from torchrl_hdt.modules.specs import HDTSpec
 from torchrl_hdt.objectives import make_dt_loss
 from torchrl_hdt.train.config import LfOConfig, PipelineConfig
-from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.keep_best import BestParameters
+from torchrl_hdt.train.learner import Learner
 from torchrl_hdt.train.protocol import episode_seeds
 from torchrl_hdt.train.selection import PRIVILEGED_RULES, imitation_mask, select_episodes
 from torchrl_hdt.train.stage import GeneratorState, Stage
