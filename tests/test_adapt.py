@@ -303,7 +303,7 @@ def test_meta_lfo_keep_best_ends_on_the_adapters_whose_greedy_episodes_returned_
     n = cfg.lfo.updates_per_iteration
     with pytest.raises(KeyboardInterrupt):  # in the third iteration, after its greedy episode was measured
         run(tmp_path / "resumed", cfg, die_at=2 * n + 1)
-    greedy_returns.pop(0), greedy_returns.pop(0)  # the resumed stage collects iteration 2 only
+    del greedy_returns[:2]  # the resumed stage collects iteration 2 only
     resumed, _, final_resumed = run(tmp_path / "resumed", cfg)
     assert [h["best_return"] for h in resumed["history"]] == [5.0, 9.0, 9.0]
     assert all(torch.equal(a, b) for a, b in zip(final_resumed, final))

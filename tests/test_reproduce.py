@@ -193,10 +193,11 @@ def test_an_override_a_meta_lfo_rule_would_replace_is_refused(tmp_path):
     def planned(*extra):
         return plan(parse_args(["--run-dir", str(tmp_path), *extra]))
 
-    for override, rule in (("lfo.imitate_exploration=false", "reward"), ("lfo.train_on=all", "reward"),
-                           ("lfo.imitate_exploration=selected", "success"), ("lfo.greedy_episodes=2", "paper")):
-        with pytest.raises(ValueError, match=f"conflicts with the meta-LfO rule '{rule}'"):
-            planned("--rules", *{"reward": ["reward"], "success": ["reward", "success"]}.get(rule, [rule]), override)
+    for override, rules in (("lfo.imitate_exploration=false", ["reward"]), ("lfo.train_on=all", ["reward"]),
+                            ("lfo.imitate_exploration=selected", ["reward", "success"]),
+                            ("lfo.greedy_episodes=2", ["paper"])):
+        with pytest.raises(ValueError, match=f"conflicts with the meta-LfO rule '{rules[-1]}'"):
+            planned("--rules", *rules, override)
     assert planned("lfo.imitate_exploration=selected", "lfo.keep_best=true").base.lfo.keep_best
     assert planned("--settings", "meta-il", "lfo.train_on=all").base.lfo.train_on == "all"
     assert not any(tmp_path.iterdir())  # planning writes nothing
