@@ -298,12 +298,14 @@ def test_meta_lfo_keep_best_ends_on_the_adapters_whose_greedy_episodes_returned_
     assert [h["best_return"] for h in out["history"]] == [5.0, 9.0, 9.0]
     assert all(torch.equal(a, b) for a, b in zip(final, measured[1]))
     assert any(not torch.equal(a, b) for a, b in zip(measured[1], measured[2]))  # the updates moved them
-    _, plain_measured, plain = run(tmp_path / "plain", cfg.replace(lfo=dict(keep_best=False)))
-    assert any(not torch.equal(a, b) for a, b in zip(plain, plain_measured[1]))  # without it: the last update's
     n = cfg.lfo.updates_per_iteration
-    with pytest.raises(KeyboardInterrupt):  # in the third iteration, after its greedy episode was measured
-        run(tmp_path / "resumed", cfg, die_at=2 * n + 1)
-    del greedy_returns[:2]  # the resumed stage collects iteration 2 only
+    assert [h["updates"] for h in out["history"]] == [n, n, 0]  # no greedy episode would measure the last ones
+    plain_out, plain_measured, plain = run(tmp_path / "plain", cfg.replace(lfo=dict(keep_best=False)))
+    assert any(not torch.equal(a, b) for a, b in zip(plain, plain_measured[1]))  # without it: the last update's
+    assert [h["updates"] for h in plain_out["history"]] == [n, n, n]
+    with pytest.raises(KeyboardInterrupt):  # in the second iteration, after its greedy episode was measured
+        run(tmp_path / "resumed", cfg, die_at=n + 1)
+    del greedy_returns[:1]  # the resumed stage collects iterations 1 and 2
     resumed, _, final_resumed = run(tmp_path / "resumed", cfg)
     assert [h["best_return"] for h in resumed["history"]] == [5.0, 9.0, 9.0]
     assert all(torch.equal(a, b) for a, b in zip(final_resumed, final))

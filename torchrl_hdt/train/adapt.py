@@ -190,7 +190,8 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     (``lfo.imitate_exploration``). With the reward-only rules (``"all"``, ``"top"`` and imitation
     other than ``"successful"``) training never reads ``("next", "success")``. With ``lfo.keep_best``
     the stage ends on the adapters whose greedy episodes returned most
-    (:class:`~torchrl_hdt.train.keep_best.BestParameters`).
+    (:class:`~torchrl_hdt.train.keep_best.BestParameters`), and the last iteration runs no updates
+    (no greedy episode would measure them, so they could never be kept).
 
     Args:
         adaptation: from :func:`prepare_adaptation`.
@@ -274,7 +275,9 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
         selected = select_episodes(cfg.lfo.train_on, episode_returns(stored), greedy,
                                    stored_success, cfg.lfo.top_fraction)
         targets = imitation_mask(stored["explored"], cfg.lfo.imitate_exploration, selected, stored_success)
-        updates = cfg.lfo.updates_per_iteration if selected.any() else 0
+        # with keep_best the last iteration's updates could never be measured, so never kept: skip them
+        last_unmeasured = best is not None and it == cfg.lfo.iterations - 1
+        updates = cfg.lfo.updates_per_iteration if selected.any() and not last_unmeasured else 0
         adaptation.actor.train()
         losses = [learner.update(buffer.sample_windows(cfg.lfo.batch_size, cfg.context, generator,
                                                        selected, targets)) for _ in range(updates)]

@@ -5,8 +5,8 @@ that does not (Meta-World door-lock: the generated adapters succeed, 400 meta-Lf
 the policy fails on every seed). ``lfo.keep_best`` offers the trained parameters to a
 :class:`BestParameters` every iteration, scored by that iteration's greedy episodes' mean return
 (rewards only: the agent's own online return, never a success flag), and restores the best ones
-when the stage ends. It is a checkpoint component like a module, so a resumed stage keeps what it
-had kept.
+when the stage ends; the last iteration's updates, which no greedy episode would measure, are not
+run. It is a checkpoint component like a module, so a resumed stage keeps what it had kept.
 """
 from __future__ import annotations
 
