@@ -1,5 +1,6 @@
 """The reproduction command end to end at the tiny scale: every method, both settings, every rule."""
 import json
+import shutil
 import subprocess
 import sys
 
@@ -224,3 +225,18 @@ def test_offline_seeds_draw_data_and_models_anew_and_pool_them_into_one_row(tmp_
     again = reproduce(tmp_path, *extra)  # both models and all four results read back
     assert again.returncode == 0 and "iterations in" not in again.stderr
     assert json.loads((root / "results-test" / "results.json").read_text())["rows"] == result["rows"]
+
+
+def test_the_train_column_is_seed_0s_whatever_seeds_a_process_runs(run, tmp_path):
+    run_dir, _ = run  # a copy, so this run's rows stay out of the module's run directory
+    shutil.copytree(run_dir, tmp_path / "run")
+    root = tmp_path / "run" / "pointmaze-goal-observable-tiny"
+    proc = reproduce(tmp_path / "run", "--seeds", "1", "--methods", "hdt", "--settings", "meta-il")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "iterations in" not in proc.stderr  # seed 1's meta-IL and seed 0's Train read back
+    train_tasks = [d for d in root.glob("adapt/no-ft-*/*") if d.name not in ("s3_2-g1_1", "logs")]
+    assert train_tasks and all(sorted(p.name for p in d.iterdir()) == ["seed0"] for d in train_tasks)
+    rows = json.loads((root / "results-test" / "results.json").read_text())["rows"]
+    first = json.loads((run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json").read_text())
+    (seed_1,) = [r for r in rows if r["method"] == "HDT" and r["seeds"] == [1]]  # its meta-IL-only row
+    assert {seed_1["train"]} == {r["train"] for r in first["rows"] if r["method"] == "HDT"}

@@ -116,7 +116,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "training task has; new-starts: PointMaze's held-out tasks from start cells in neither "
                         "split, a validation split for that shift)")
     p.add_argument("--tasks", default="", help="comma-separated subset of the split's tasks")
-    p.add_argument("--train-tasks", type=int, default=10, help="training tasks evaluated for the Train column")
+    p.add_argument("--train-tasks", type=int, default=10,
+                   help="training tasks evaluated for the Train column (adaptation seed 0's episodes, whatever "
+                        "--seeds holds; 0: none)")
     p.add_argument("--il-curve", nargs="*", type=int, default=[], help="meta-IL update counts evaluated too")
     p.add_argument("--explore", nargs="+", default=[], metavar="EXPLORATION",
                    help="instead of adapting: how far each exploration (greedy, uniform:<eps>, gaussian:<std>) "
@@ -238,6 +240,10 @@ def reproduce(args) -> dict:
         return _explore(args, p) if args.explore else _compare(args, p)
 
 
+#: the adaptation seed whose greedy evaluation episodes measure the Train column
+TRAIN_SEED = 0
+
+
 def _offline(method, args, p: Plan, cfg: PipelineConfig, logger, progress: bool, seed: int = 0):
     """A method's offline models (trained, resumed or read back) of one offline seed: its expert
     data (``<root>/data``, ``<root>/data-seed<seed>`` for the others) and its models' training."""
@@ -260,7 +266,9 @@ def _adapt_model(method, off, cfg: PipelineConfig, args, p: Plan, rules: list, t
                               logger=logger, progress=progress,
                               videos=0 if method.kind in ("baseline", "simpl") else c.log.videos, **kw)
 
-    shared = {"no-ft-train": run("no-ft", train_eval, args.seeds[:1]) if train_eval else []}
+    # the Train column is adaptation seed 0's evaluation whatever --seeds holds, so processes that
+    # split the seeds between them (--seeds 1, --seeds 2) read one Train back, not one each
+    shared = {"no-ft-train": run("no-ft", train_eval, [TRAIN_SEED]) if train_eval else []}
     if "meta-il" in args.settings and "meta-il" in method.adapts:
         shared["meta-il"] = run("meta-il", p.tasks, args.seeds, il_curve=args.il_curve)
     return {rule: {**shared, **({} if rule is None else {"meta-lfo": run(
