@@ -82,6 +82,9 @@ __all__ = ["main", "reproduce", "summary_rows"]
 log = logging.getLogger("torchrl_hdt")
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "results" / "reproduce"
 OBSERVATIONS = ("goal-observable", "goal-hidden")
+#: the adaptation seed whose evaluation episodes measure the Train column, whatever ``--seeds`` holds:
+#: processes that split the seeds between run-directory copies (``--seeds 1``, ``--seeds 2``) read one back
+TRAIN_SEED = 0
 
 
 #: a Hydra override (``key=value``, ``+key=value``, ``++key=value``, ``~key``): anywhere among the flags
@@ -240,10 +243,6 @@ def reproduce(args) -> dict:
         return _explore(args, p) if args.explore else _compare(args, p)
 
 
-#: the adaptation seed whose greedy evaluation episodes measure the Train column
-TRAIN_SEED = 0
-
-
 def _offline(method, args, p: Plan, cfg: PipelineConfig, logger, progress: bool, seed: int = 0):
     """A method's offline models (trained, resumed or read back) of one offline seed: its expert
     data (``<root>/data``, ``<root>/data-seed<seed>`` for the others) and its models' training."""
@@ -266,8 +265,6 @@ def _adapt_model(method, off, cfg: PipelineConfig, args, p: Plan, rules: list, t
                               logger=logger, progress=progress,
                               videos=0 if method.kind in ("baseline", "simpl") else c.log.videos, **kw)
 
-    # the Train column is adaptation seed 0's evaluation whatever --seeds holds, so processes that
-    # split the seeds between them (--seeds 1, --seeds 2) read one Train back, not one each
     shared = {"no-ft-train": run("no-ft", train_eval, [TRAIN_SEED]) if train_eval else []}
     if "meta-il" in args.settings and "meta-il" in method.adapts:
         shared["meta-il"] = run("meta-il", p.tasks, args.seeds, il_curve=args.il_curve)
