@@ -206,8 +206,9 @@ def test_seeds_are_distinct_per_coordinate():
     assert episode_seeds(1, 0, "episodes", 0) != episode_seeds(0, 0, "episodes", 0)
 
 
-def test_report(tmp_path):
-    run(tmp_path, report=True)
+def test_report(tmp_path, caplog):
+    with caplog.at_level("WARNING", logger="torchrl_hdt"):
+        run(tmp_path, report=True)
     report = json.loads((tmp_path / "report.json").read_text())
     rows = {r["task"]: r for r in report["tasks"]}
     data = ExpertDataset(tmp_path)
@@ -220,6 +221,11 @@ def test_report(tmp_path):
     assert rows["goal3"]["demos_success"] == 0.0  # its goal is out of reach in T steps
     md = (tmp_path / "report.md").read_text()
     assert "| 3 | goal3 | test |" in md and "train/episodes_success" in md
+    # the failing demos are named in all three places, and only they
+    failing = [t for t, r in rows.items() if r["demos_success"] < 1.0]
+    assert "goal3" in failing and report["failing_demos"] == failing
+    assert f"fails the success criterion: {', '.join(failing)}." in md
+    assert any("goal3" in r.getMessage() and r.levelname == "WARNING" for r in caplog.records)
 
 
 def test_unknown_suite_and_task(tmp_path):

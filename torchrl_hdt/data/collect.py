@@ -29,7 +29,7 @@ task (train and test), ``--demos`` noise-free demonstrations. The layout is desc
   how much space the rest needs. Workers die with their parent (Linux), kill -9 included.
 * ``--report`` writes ``report.md`` / ``report.json`` beside the data: per-task success rate (the
   suite's paper criterion, :meth:`Suite.episode_success`) and mean return of the demos and of the
-  noisy episodes.
+  noisy episodes, and the tasks whose demo fails that criterion (also a logged warning).
 
 * ``--collector-workers C`` instead steps the episodes of one task part in ``C`` processes of
   TorchRL's ``MultiSyncCollector`` (each a contiguous slice of them, seeded as above: the same
@@ -57,6 +57,7 @@ import ctypes
 import errno
 import functools
 import json
+import logging
 import multiprocessing as mp
 import os
 import queue
@@ -81,6 +82,8 @@ from torchrl_hdt.io import read_json, remove_stale, write_json, write_text
 from torchrl_hdt.lock import LOCK_FILE, lock_directory
 
 __all__ = ["collect", "episode_seeds", "main"]
+
+log = logging.getLogger("torchrl_hdt")
 
 _OWN_ENTRIES = ("meta.json", "stats.json", "report.md", "report.json", *PARTS)
 
@@ -405,7 +408,9 @@ def write_report(dataset: ExpertDataset, suite: Suite) -> dict:
     """Writes ``report.json`` and ``report.md`` into the dataset directory and returns the report.
 
     Per task: the success rate under the suite's paper criterion and the mean return, of the
-    noise-free demos and (training tasks) of the noisy episodes.
+    noise-free demos and (training tasks) of the noisy episodes. Tasks with a demo that fails the
+    criterion are listed (``failing_demos``) and logged as a warning: adaptation there conditions
+    on a failure (meta-IL imitates it), so a low success on them says little about the method.
     """
     rows = []
     for task in dataset.tasks():
@@ -422,8 +427,12 @@ def write_report(dataset: ExpertDataset, suite: Suite) -> dict:
             values = [r[key] for r in rows if r["split"] == split and key in r]
             if values:
                 summary[f"{split}/{key}"] = sum(values) / len(values)
+    failing = [r["task"] for r in rows if r["demos_success"] < 1.0]
+    if failing:
+        log.warning("%s: %d task(s) with a demonstration that fails the success criterion: %s (report.md)",
+                    dataset.root, len(failing), ", ".join(failing))
     out = {"settings": {k: v for k, v in dataset.meta.items() if k != "tasks"}, "summary": summary,
-           "tasks": rows}
+           "failing_demos": failing, "tasks": rows}
     write_json(dataset.root / "report.json", out)
 
     def fmt(row, key):
@@ -437,6 +446,8 @@ def write_report(dataset: ExpertDataset, suite: Suite) -> dict:
              f"suite kwargs {m['suite_kwargs']}. Success: the suite's paper criterion.", "",
              "| summary | value |", "| --- | --- |",
              *(f"| {k} | {v:.2f} |" for k, v in summary.items()), "",
+             "Tasks with a demonstration that fails the success criterion: "
+             + (", ".join(failing) if failing else "none") + ".", "",
              "| task_id | task | split | demo success | demo return | episode success | episode return |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {r['task_id']} | {r['task']} | {r['split']} | {fmt(r, 'demos_success')} | "
