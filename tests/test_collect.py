@@ -221,10 +221,9 @@ def test_report(tmp_path, caplog):
     assert rows["goal3"]["demos_success"] == 0.0  # its goal is out of reach in T steps
     md = (tmp_path / "report.md").read_text()
     assert "| 3 | goal3 | test |" in md and "train/episodes_success" in md
-    # the failing demos are named in all three places, and only they
-    failing = [t for t, r in rows.items() if r["demos_success"] < 1.0]
-    assert "goal3" in failing and report["failing_demos"] == failing
-    assert f"fails the success criterion: {', '.join(failing)}." in md
+    # the failing demo (goal3's; goals 0-2 succeed) is named in all three places, and only it
+    assert [t for t, r in rows.items() if r["demos_success"] < 1.0] == report["failing_demos"] == ["goal3"]
+    assert "fails the success criterion: goal3." in md
     assert any("goal3" in r.getMessage() and r.levelname == "WARNING" for r in caplog.records)
 
 

@@ -234,7 +234,8 @@ def test_the_train_column_is_seed_0s_whatever_seeds_a_process_runs(run, tmp_path
     proc = reproduce(tmp_path / "run", "--seeds", "1", "--methods", "hdt", "--settings", "meta-il")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "iterations in" not in proc.stderr  # seed 1's meta-IL and seed 0's Train read back
-    train_tasks = [d for d in root.glob("adapt/no-ft-*/*") if d.name not in ("s3_2-g1_1", "logs")]
+    test_tasks = {d.name for d in root.glob("adapt/meta-il-*/*")}  # "logs" too
+    train_tasks = [d for d in root.glob("adapt/no-ft-*/*") if d.name not in test_tasks]
     assert train_tasks and all(sorted(p.name for p in d.iterdir()) == ["seed0"] for d in train_tasks)
     rows = json.loads((root / "results-test" / "results.json").read_text())["rows"]
     first = json.loads((run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json").read_text())
