@@ -151,7 +151,8 @@ def test_explore_rolls_out_each_exploration_with_the_trained_models(run):
 @pytest.mark.parametrize("extra, message", [
     (["--methods", "hdt", "sac"], "unknown method 'sac'"), (["--rules", "best"], "unknown meta-LfO rule"),
     (["--suite", "nope"], "unknown suite"), (["--tasks", "s3_3-g1_1"], "are not test tasks"),
-    (["--seeds", "0", "0"], "repeats"), (["--offline-seeds", "1", "1"], "repeats"),
+    (["--seeds", "0", "0"], "repeats"), (["--tasks", "s3_2-g1_1,s3_2-g1_1"], "--tasks repeats"),
+    (["--split", "validation", "s3_2-g1_1"], "unrecognised arguments ['s3_2-g1_1']"), (["--offline-seeds", "1", "1"], "repeats"),
     (["--offline-seeds", "-1"], "must be >= 0"), (["--explore", "greedy", "--offline-seeds", "0", "1"], "offline seed 0"), (["lfo.train_on=best"], "lfo.train_on must be one of"), (["lfo.nope=1"], "lfo.nope"),
     (["lfo.lr=fast"], "lfo.lr takes a float"), (["--explore", "greedy", "uniform:2"], "lfo.eps"),
     (["--explore", "uniform:0.2"], "list greedy"), (["--explore", "greedy", "--methods", "bc"], "DT-based"),
@@ -169,6 +170,18 @@ def test_a_second_process_on_the_run_directory_refuses_at_once(tmp_path):
         proc = reproduce(tmp_path)
     assert proc.returncode != 0
     assert "in use by PID" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_tasks_may_be_listed_with_commas_or_spaces(tmp_path):
+    """``--tasks a,b`` and ``--tasks a b`` plan the same tasks, in the order given (a space-separated
+    list used to keep its first name and drop the others without a word)."""
+    from torchrl_hdt.reproduce import parse_args, plan
+
+    names = ["s3_2-g4_4", "s3_2-g1_1", "s4_5-g3_2"]
+    planned = [plan(parse_args(["--run-dir", str(tmp_path), "--tasks", *t])).tasks
+               for t in ([",".join(names)], names, [names[0], ",".join(names[1:])])]
+    assert planned == [names] * 3
+    assert not any(tmp_path.iterdir())
 
 
 def test_the_ml45_cpu_scale_plans_its_own_run_directory(tmp_path):

@@ -118,7 +118,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "stages, drawn, or data.validation_set=novel-objects for ML45's tasks with objects no "
                         "training task has; new-starts: PointMaze's held-out tasks from start cells in neither "
                         "split, a validation split for that shift)")
-    p.add_argument("--tasks", default="", help="comma-separated subset of the split's tasks")
+    p.add_argument("--tasks", nargs="+", default=[],
+                   help="subset of the split's tasks, space- or comma-separated (a,b or a b)")
     p.add_argument("--train-tasks", type=int, default=10,
                    help="training tasks evaluated for the Train column (adaptation seed 0's episodes, whatever "
                         "--seeds holds; 0: none)")
@@ -142,7 +143,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--json", action="store_true", help="with --summary: one JSON object {'rows': [...]}")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     args = p.parse_args([a for a, o in zip(argv, is_override) if not o])
+    if args.overrides:  # words that are neither a flag's value nor key=value were dropped silently before
+        p.error(f"unrecognised arguments {args.overrides}: pipeline settings are key=value overrides")
     args.overrides = overrides
+    args.tasks = [t for word in args.tasks for t in word.split(",") if t]
     return args
 
 
@@ -167,7 +171,7 @@ def _validate(args) -> None:
         if s not in ("meta-il", "meta-lfo"):
             raise ValueError(f"unknown setting {s!r}; use meta-il and/or meta-lfo")
     for name, values in (("--methods", args.methods), ("--rules", args.rules), ("--settings", args.settings),
-                         ("--seeds", args.seeds), ("--offline-seeds", args.offline_seeds)):
+                         ("--seeds", args.seeds), ("--offline-seeds", args.offline_seeds), ("--tasks", args.tasks)):
         if len(set(values)) != len(values):
             raise ValueError(f"{name} repeats a value: {values}")
     if any(s < 0 for s in [*args.seeds, *args.offline_seeds]):
@@ -226,7 +230,7 @@ def plan(args) -> Plan:
     if not tasks:
         raise ValueError(f"{args.suite} has no {args.split} tasks (new-starts: PointMaze only)")
     if args.tasks:
-        wanted = args.tasks.split(",")
+        wanted = args.tasks
         unknown = [t for t in wanted if t not in tasks]
         if unknown:
             raise ValueError(f"--tasks {unknown} are not {args.split} tasks of {args.suite} ({', '.join(tasks)})")
