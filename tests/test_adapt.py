@@ -258,41 +258,48 @@ def test_meta_lfo_improving_trains_on_successes_at_least_as_good_as_the_greedy_p
             cfg.replace(lfo=bad)
 
 
+def _lfo_scored(setup, monkeypatch, directory, config, greedy_returns, die_at=None):
+    """meta-LfO on TEST_TASK whose greedy env 0 returns ``greedy_returns[i]`` in the i-th iteration
+    collected; ``die_at``: the update call interrupted. Returns the output, the adapters each
+    iteration's episodes ran (measured before its updates) and the final adapters."""
+    suite, dataset, spec, backbone, hypernet = setup
+    demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
+    extend, update = OnlineEpisodeBuffer.extend, Learner.update
+    adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
+    measured, calls = [], {"n": 0}
+
+    def fake_extend(self, episodes):  # env 0 (greedy) returns what the test says
+        reward = torch.zeros_like(episodes["next", "reward"])
+        reward[0, 0, 0] = greedy_returns[len(measured)]
+        episodes.set(("next", "reward"), reward)
+        episodes.set(("next", "episode_reward"), reward.cumsum(-2))
+        measured.append([p.detach().clone() for p in adaptation.parameters()])
+        extend(self, episodes)
+
+    def dying_update(self, batch):
+        calls["n"] += 1
+        if calls["n"] == die_at:
+            raise KeyboardInterrupt
+        return update(self, batch)
+
+    monkeypatch.setattr(OnlineEpisodeBuffer, "extend", fake_extend)
+    monkeypatch.setattr(Learner, "update", dying_update)
+    try:
+        out = meta_lfo(adaptation, suite, TEST_TASK, demo, config, directory, seed=2, progress=False)
+    finally:
+        monkeypatch.setattr(OnlineEpisodeBuffer, "extend", extend)
+        monkeypatch.setattr(Learner, "update", update)
+    return out, measured, [p.detach().clone() for p in adaptation.parameters()]
+
+
 def test_meta_lfo_keep_best_ends_on_the_adapters_whose_greedy_episodes_returned_most(setup, tmp_path, monkeypatch):
     """``lfo.keep_best``: every iteration's greedy episode scores the adapters it ran (before that
     iteration's updates); the stage ends on the best ones, also when it was interrupted and resumed."""
-    suite, dataset, spec, backbone, hypernet = setup
-    demo = demo_without_actions(dataset.demos(TEST_TASK)[0])
     greedy_returns = [5.0, 9.0, 2.0]  # iteration 1's adapters (after iteration 0's updates) are the best
-    extend, update = OnlineEpisodeBuffer.extend, Learner.update
     cfg = CFG.replace(lfo=dict(keep_best=True, episodes_per_iteration=3, greedy_episodes=1))
 
     def run(directory, config, die_at=None):
-        adaptation = prepare_adaptation(spec, backbone, hypernet, demo)
-        measured, calls = [], {"n": 0}
-
-        def fake_extend(self, episodes):  # env 0 (greedy) returns what the test says
-            reward = torch.zeros_like(episodes["next", "reward"])
-            reward[0, 0, 0] = greedy_returns[len(measured)]
-            episodes.set(("next", "reward"), reward)
-            episodes.set(("next", "episode_reward"), reward.cumsum(-2))
-            measured.append([p.detach().clone() for p in adaptation.parameters()])
-            extend(self, episodes)
-
-        def dying_update(self, batch):
-            calls["n"] += 1
-            if calls["n"] == die_at:
-                raise KeyboardInterrupt
-            return update(self, batch)
-
-        monkeypatch.setattr(OnlineEpisodeBuffer, "extend", fake_extend)
-        monkeypatch.setattr(Learner, "update", dying_update)
-        try:
-            out = meta_lfo(adaptation, suite, TEST_TASK, demo, config, directory, seed=2, progress=False)
-        finally:
-            monkeypatch.setattr(OnlineEpisodeBuffer, "extend", extend)
-            monkeypatch.setattr(Learner, "update", update)
-        return out, measured, [p.detach().clone() for p in adaptation.parameters()]
+        return _lfo_scored(setup, monkeypatch, directory, config, greedy_returns, die_at)
 
     out, measured, final = run(tmp_path / "kept", cfg)
     assert [h["best_return"] for h in out["history"]] == [5.0, 9.0, 9.0]
@@ -311,6 +318,22 @@ def test_meta_lfo_keep_best_ends_on_the_adapters_whose_greedy_episodes_returned_
     assert all(torch.equal(a, b) for a, b in zip(final_resumed, final))
     with pytest.raises(ValueError, match="lfo.keep_best"):
         cfg.replace(lfo=dict(greedy_episodes=0))
+
+
+def test_meta_lfo_keep_best_ties_later_keeps_updates_no_greedy_return_told_apart(setup, tmp_path, monkeypatch):
+    """``lfo.keep_best_ties="later"``: on a sparse reward whose greedy episodes all return 0 the
+    stage ends on the latest measured adapters (iteration 1's, after iteration 0's updates); the
+    default ties keep the generated ones; a worse score is never kept either way."""
+    cfg = CFG.replace(lfo=dict(keep_best=True, episodes_per_iteration=3, greedy_episodes=1))
+    earlier, measured, final = _lfo_scored(setup, monkeypatch, tmp_path / "earlier", cfg, [0.0, 0.0, 0.0])
+    assert all(torch.equal(a, b) for a, b in zip(final, measured[0]))
+    later_cfg = cfg.replace(lfo=dict(keep_best_ties="later"))
+    later, measured, final = _lfo_scored(setup, monkeypatch, tmp_path / "later", later_cfg, [0.0, 0.0, -1.0])
+    assert all(torch.equal(a, b) for a, b in zip(final, measured[1]))
+    assert any(not torch.equal(a, b) for a, b in zip(measured[0], measured[1]))  # iteration 0's updates ran
+    assert [h["best_return"] for h in later["history"]] == [0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match="lfo.keep_best_ties"):
+        CFG.replace(lfo=dict(keep_best_ties="later"))  # without lfo.keep_best it would do nothing
 
 
 def test_meta_lfo_gaussian_exploration_trains_on_the_collected_returns_to_go(setup, tmp_path, monkeypatch):

@@ -66,7 +66,8 @@ def test_every_nested_field_is_accounted_for():
                                            "offline.hypernet_demos", "offline.hypernet_demo_crop",
                                            "offline.lr_schedule",
                                            "data.episode_starts", "data.validation_set", "lfo.exploration",
-                                           "lfo.noise_std", "lfo.returns_to_go", "lfo.keep_best"}
+                                           "lfo.noise_std", "lfo.returns_to_go", "lfo.keep_best",
+                                           "lfo.keep_best_ties"}
 
 
 def test_paper_preset_is_the_papers_budget():
@@ -97,6 +98,8 @@ def test_replace_merges_a_group_and_leaves_the_preset_alone():
     ({"lfo": {"lr": "fast"}}, "lfo.lr takes a float, got 'fast'"),
     ({"lfo": {"episodes_per_iteration": 4, "greedy_episodes": 4}}, r"lfo.greedy_episodes=4 must be in \[0, 4\)"),
     ({"lfo": {"train_on": "improving"}}, "and >= 1 for lfo.train_on='improving'"),
+    ({"lfo": {"keep_best_ties": "later"}}, "set lfo.keep_best=true too"),
+    ({"lfo": {"keep_best": True, "keep_best_ties": "last"}}, "lfo.keep_best_ties must be one of"),
     ({"autocast": "yes"}, "autocast must be one of"), ({"device": "tpu"}, "device must be"),
     ({"log": {"logger": "visdom"}}, "log.logger must be one of"), ({"log": {"videos": -1}}, "log.videos must be >= 0"),
     ({"lfo": {"lr": float("nan")}}, "lfo.lr takes a finite float, got nan"), ({"il": {"lr": 0}}, "il.lr must be > 0"),

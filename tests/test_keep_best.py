@@ -1,4 +1,4 @@
-"""BestParameters: copies at the best score, ties keep the earlier, a checkpoint component."""
+"""BestParameters: copies at the best score, ties keep the earlier (or the later), a checkpoint component."""
 
 import pytest
 import torch
@@ -23,6 +23,21 @@ def test_keeps_a_copy_at_the_best_score_and_ties_keep_the_earlier():
     with torch.no_grad():
         lin.weight.zero_()
     assert torch.equal(best.state["weight"], states[1])  # a copy, not the live tensor
+
+
+def test_ties_later_keeps_the_latest_of_equal_scores_but_never_a_worse_one():
+    lin = nn.Linear(3, 2)
+    best = BestParameters(lin, ties="later")
+    states = []
+    for score in (0.0, 0.0, 0.0, -1.0):
+        with torch.no_grad():
+            lin.weight.add_(1.0)
+        states.append(lin.weight.detach().clone())
+        best.offer(score)
+    assert best.score == 0.0
+    assert best.restore() and torch.equal(lin.weight, states[2])  # the last 0.0, not the worse one after it
+    with pytest.raises(ValueError, match="ties must be one of"):
+        BestParameters(lin, ties="latest")
 
 
 @pytest.mark.parametrize("score", [float("nan"), float("inf")])

@@ -240,7 +240,7 @@ def meta_lfo(adaptation: Adaptation, suite: Suite, task, demo: TensorDictBase, c
     learner = Learner(loss, adaptation.parameters(), lr=cfg.lfo.lr, weight_decay=cfg.weight_decay,
                       grad_clip=cfg.grad_clip, autocast=cfg.autocast)
     generator = torch.Generator().manual_seed(seed)
-    best = BestParameters(adaptation.trained) if cfg.lfo.keep_best else None
+    best = BestParameters(adaptation.trained, cfg.lfo.keep_best_ties) if cfg.lfo.keep_best else None
     needs_success = cfg.lfo.train_on in PRIVILEGED_RULES or cfg.lfo.imitate_exploration == "successful"
 
     def collect(it: int) -> TensorDictBase:

@@ -37,6 +37,7 @@ from typing import Any, Literal, Mapping, Union, get_args, get_origin, get_type_
 
 from torchrl_hdt.data.sampler import DEMO_SOURCES
 from torchrl_hdt.modules.specs import HDTSpec
+from torchrl_hdt.train.keep_best import TIES as KEEP_BEST_TIES
 from torchrl_hdt.train.selection import IMITATE, TRAIN_ON
 
 #: the meta-LfO exploration kinds (``lfo.exploration``) and returns-to-go (``lfo.returns_to_go``)
@@ -246,6 +247,10 @@ class LfOConfig(_Group):
     #: iteration's updates is never measured, so never kept; the DT methods only):
     #: :class:`~torchrl_hdt.train.keep_best.BestParameters`
     keep_best: bool = False
+    #: with ``keep_best``, which adapters a tie of greedy returns keeps: "earlier" (a policy is
+    #: replaced only by a strictly better one) or "later" (the latest measured; on a sparse reward
+    #: whose greedy episodes all return 0 the updates are then kept, not thrown away)
+    keep_best_ties: Literal[KEEP_BEST_TIES] = "earlier"
     #: processes stepping the online episodes of the DT methods (TorchRL's ``MultiSyncCollector``,
     #: each a slice of the batch; 1: ``Collector`` in this process). The same seeds give the same
     #: episodes with any number (tested), so it is part of no result's key
@@ -259,6 +264,9 @@ class LfOConfig(_Group):
         if not 0 <= g < n or (g == 0 and (self.train_on == "improving" or self.keep_best)):
             raise ValueError(f"lfo.greedy_episodes={g} must be in [0, {n}) (lfo.episodes_per_iteration), "
                              "and >= 1 for lfo.train_on='improving' and lfo.keep_best")
+        if self.keep_best_ties != "earlier" and not self.keep_best:
+            raise ValueError(f"lfo.keep_best_ties={self.keep_best_ties!r} breaks the ties of lfo.keep_best, "
+                             "which is off: set lfo.keep_best=true too")
         if not 0 < self.top_fraction <= 1:
             raise ValueError(f"lfo.top_fraction must be in (0, 1], got {self.top_fraction}")
         if not 0 <= self.eps <= 1:
