@@ -250,7 +250,7 @@ def test_pointmaze_cli_integration(tmp_path):
         pytest.skip(f"torchrl_hdt.envs.pointmaze (or metaworld) not importable yet: {e}")
     train, test = PointMazeSuite().tasks_in("train")[0].name, PointMazeSuite().tasks_in("test")[0].name
     argv = ["--suite", "pointmaze", "--episodes", "2", "--demos", "1", "--noise", "0.1",
-            "--out", str(tmp_path), "--tasks", f"{train},{test}", "--max-episode-steps", "40", "--report"]
+            "--out", str(tmp_path), "--tasks", train, test, "--max-episode-steps", "40", "--report"]
     summary = main(argv)
     assert summary["steps"] == (2 + 1 + 1) * 40
     data = ExpertDataset(tmp_path)

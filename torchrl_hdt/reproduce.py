@@ -57,7 +57,7 @@ import torch
 
 from torchrl_hdt.baselines.offline import BaselineOffline, run_baseline_offline
 from torchrl_hdt.baselines.simpl import SimplOffline, run_simpl_offline
-from torchrl_hdt.envs.suite import Suite, available_suites, get_suite
+from torchrl_hdt.envs.suite import Suite, available_suites, get_suite, task_names
 from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.lock import lock_directory
 from torchrl_hdt.precision import machine_summary
@@ -146,7 +146,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.overrides:  # words that are neither a flag's value nor key=value were dropped silently before
         p.error(f"unrecognised arguments {args.overrides}: pipeline settings are key=value overrides")
     args.overrides = overrides
-    args.tasks = [t for word in args.tasks for t in word.split(",") if t]
+    args.tasks = task_names(args.tasks)
     return args
 
 

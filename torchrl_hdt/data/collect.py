@@ -77,7 +77,7 @@ from torchrl_hdt.collectors.multi import EnvSlice, make_multi_collector, split_b
 from torchrl_hdt.data.dataset import (FORMAT_VERSION, PARTS, ExpertDataset, compute_stats,
                                       episode_layout, part_bytes, write_task)
 from torchrl_hdt.envs.noisy import NoisyPolicy
-from torchrl_hdt.envs.suite import Suite, Task, get_suite, seed_episodes
+from torchrl_hdt.envs.suite import Suite, Task, get_suite, seed_episodes, task_names
 from torchrl_hdt.io import read_json, remove_stale, write_json, write_text
 from torchrl_hdt.lock import LOCK_FILE, lock_directory
 
@@ -468,7 +468,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--workers", type=int, default=1, help="worker processes (tasks in parallel)")
     parser.add_argument("--collector-workers", type=int, default=1,
                         help="processes stepping the episodes of a task part together (TorchRL's MultiSyncCollector)")
-    parser.add_argument("--tasks", default=None, help="comma-separated task names (default: all)")
+    parser.add_argument("--tasks", nargs="+", default=[],
+                        help="task names, space- or comma-separated (a b or a,b; default: all)")
     parser.add_argument("--seed", type=int, default=0, help="base seed of every episode's seeds")
     parser.add_argument("--max-episode-steps", type=int, default=None,
                         help="episode length (passed to the suite as max_episode_steps)")
@@ -484,7 +485,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     if args.max_episode_steps is not None:
         suite_kwargs["max_episode_steps"] = args.max_episode_steps
     summary = collect(args.suite, args.out, args.episodes, args.demos, args.noise, args.workers,
-                      tasks=args.tasks.split(",") if args.tasks else None, seed=args.seed,
+                      tasks=task_names(args.tasks) or None, seed=args.seed,
                       suite_kwargs=suite_kwargs, overwrite=args.overwrite, report=args.report,
                       collector_workers=args.collector_workers, episode_starts=args.episode_starts)
     print(f"collected {summary['steps']} steps of {len(summary['tasks'])} task(s) in "

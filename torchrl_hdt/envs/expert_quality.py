@@ -26,7 +26,7 @@ from typing import Sequence
 import torch
 
 from torchrl_hdt.envs.noisy import NoisyPolicy
-from torchrl_hdt.envs.suite import Suite, Task, get_suite
+from torchrl_hdt.envs.suite import Suite, Task, get_suite, task_names
 
 __all__ = ["expert_quality", "quality_markdown"]
 
@@ -111,13 +111,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--noise", type=float, nargs="+", default=[0.0], help="action-noise stds, one column each")
     parser.add_argument("--seed", type=int, default=0, help="env and noise seed")
     parser.add_argument("--processes", type=int, default=1, help="worker processes")
-    parser.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
+    parser.add_argument("--tasks", nargs="+", default=[],
+                        help="task names, space- or comma-separated (a b or a,b; default: all)")
     parser.add_argument("--option", nargs="*", default=[], metavar="KEY=VALUE",
                         help="suite constructor arguments, e.g. patched_experts=False")
     args = parser.parse_args(argv)
     options = {k: ast.literal_eval(v) for k, v in (o.split("=", 1) for o in args.option)}
     suite = get_suite(args.suite, **options)
-    qualities = {f"σ={s:g}": expert_quality(suite, args.episodes, s, args.seed, args.tasks, args.processes)
+    qualities = {f"σ={s:g}": expert_quality(suite, args.episodes, s, args.seed, task_names(args.tasks) or None, args.processes)
                for s in args.noise}
     print(quality_markdown(qualities))
 

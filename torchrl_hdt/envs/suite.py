@@ -30,7 +30,7 @@ from __future__ import annotations
 import abc
 import functools
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import gymnasium as gym
 import torch
@@ -38,7 +38,7 @@ from torchrl.data import Categorical
 from torchrl.envs import GymWrapper, StepCounter, TransformedEnv, default_info_dict_reader
 
 __all__ = ["Task", "Suite", "TASK_SPLITS", "register_suite", "get_suite", "available_suites", "wrap_gym",
-           "seed_episodes", "free_render_contexts"]
+           "seed_episodes", "free_render_contexts", "task_names"]
 
 #: the splits of a suite's task table: training tasks (the only ones with training episodes), the
 #: paper's test tasks, and held-out tasks of another kind of shift (PointMaze's start cells in
@@ -170,6 +170,16 @@ def get_suite(name: str, **kwargs: Any) -> Suite:
         return _REGISTRY[name](**kwargs)
     except TypeError as e:  # an unknown or missing keyword argument
         raise ValueError(f"suite {name!r} does not take {sorted(kwargs)}: {e}") from None
+
+
+def task_names(words: Sequence[str]) -> list[str]:
+    """Task names as the command lines take them, space- or comma-separated (``a b`` or ``a,b``).
+
+    Examples:
+        >>> task_names(["s3_2-g1_1,s3_2-g4_4", "s3_4-g4_6"])
+        ['s3_2-g1_1', 's3_2-g4_4', 's3_4-g4_6']
+    """
+    return [name for word in words for name in word.split(",") if name]
 
 
 def wrap_gym(make_gym_env: Callable[[], gym.Env], max_episode_steps: int, num_envs: int | None = None,
