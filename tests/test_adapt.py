@@ -325,7 +325,7 @@ def test_meta_lfo_keep_best_ties_later_keeps_updates_no_greedy_return_told_apart
     stage ends on the latest measured adapters (iteration 1's, after iteration 0's updates); the
     default ties keep the generated ones; a worse score is never kept either way."""
     cfg = CFG.replace(lfo=dict(keep_best=True, episodes_per_iteration=3, greedy_episodes=1))
-    earlier, measured, final = _lfo_scored(setup, monkeypatch, tmp_path / "earlier", cfg, [0.0, 0.0, 0.0])
+    _, measured, final = _lfo_scored(setup, monkeypatch, tmp_path / "earlier", cfg, [0.0, 0.0, 0.0])
     assert all(torch.equal(a, b) for a, b in zip(final, measured[0]))
     later_cfg = cfg.replace(lfo=dict(keep_best_ties="later"))
     later, measured, final = _lfo_scored(setup, monkeypatch, tmp_path / "later", later_cfg, [0.0, 0.0, -1.0])
