@@ -117,8 +117,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                         help="suite constructor arguments, e.g. patched_experts=False")
     args = parser.parse_args(argv)
     options = {k: ast.literal_eval(v) for k, v in (o.split("=", 1) for o in args.option)}
-    suite = get_suite(args.suite, **options)
-    qualities = {f"σ={s:g}": expert_quality(suite, args.episodes, s, args.seed, task_names(args.tasks) or None, args.processes)
+    suite, tasks = get_suite(args.suite, **options), task_names(args.tasks) or None
+    qualities = {f"σ={s:g}": expert_quality(suite, args.episodes, s, args.seed, tasks, args.processes)
                for s in args.noise}
     print(quality_markdown(qualities))
 
