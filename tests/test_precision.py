@@ -47,3 +47,25 @@ def test_rollout_context_takes_auto_and_refuses_junk():
     assert RolloutContext(actor, 20, 6, 2, autocast="auto")(td)["action"].shape == (3, 2)
     with pytest.raises(ValueError, match="autocast must be"):
         RolloutContext(actor, 20, 6, 2, autocast="bf16")
+
+
+def test_checkpoint_keys_hold_the_precision_auto_resolves_to(monkeypatch):
+    """``"auto"`` trains in bf16 where the CPU has native bf16 (AMX, AVX512-BF16) and in fp32
+    elsewhere: the two models must not share a checkpoint key."""
+    from torchrl_hdt import precision
+    from torchrl_hdt.presets import get_model
+    from torchrl_hdt.train.pipeline import offline_keys
+
+    cfg = get_training_preset("small")
+    assert cfg.autocast == "auto"
+    spec = get_model(cfg.model)
+    keys = {}
+    for fast in (False, True):
+        monkeypatch.setattr(precision, "bf16_is_fast", lambda device="cpu", fast=fast: fast)
+        assert precision.precision_key("auto") == ("auto-bf16" if fast else "auto")
+        assert precision.precision_key(False) is False and precision.precision_key(True) is True
+        keys[fast] = offline_keys(cfg, spec, {}, [], 0)
+        assert offline_keys(cfg.replace(autocast=True), spec, {}, [], 0) == offline_keys(
+            cfg.replace(autocast=True), spec, {}, [], 0)
+        assert f"auto precision {'bf16' if fast else 'fp32'}" in precision.machine_summary()
+    assert keys[False][0] != keys[True][0] and keys[False][1] != keys[True][1]

@@ -8,11 +8,17 @@ so an always-on autocast made the small preset's DT pre-training 12x slower ther
 7 s per iteration). Every stage therefore takes ``autocast=True | False | "auto"``, and
 ``"auto"`` (the presets' default) turns bf16 on only where :func:`bf16_is_fast` says so.
 
+So ``"auto"`` trains in fp32 on one machine and in bf16 on another: checkpoint keys hold the
+precision it resolves to (:func:`precision_key`), never the word ``"auto"`` alone for bf16, and
+:func:`machine_summary` names both bf16 units, so a number says which precision made it.
+
 Examples:
     >>> resolve_autocast(False), resolve_autocast(True)
     (False, True)
     >>> resolve_autocast("auto") == bf16_is_fast("cpu")
     True
+    >>> precision_key(False), precision_key("auto") == ("auto-bf16" if bf16_is_fast("cpu") else "auto")
+    (False, True)
 """
 from __future__ import annotations
 
@@ -21,7 +27,7 @@ import os
 
 import torch
 
-__all__ = ["bf16_is_fast", "resolve_autocast"]
+__all__ = ["bf16_is_fast", "resolve_autocast", "precision_key", "machine_summary"]
 
 
 def _cpu_flags() -> set[str]:
@@ -55,8 +61,9 @@ def bf16_is_fast(device: str = "cpu") -> bool:
 
 
 def machine_summary() -> str:
-    """One line naming the CPU (model, logical CPUs, AMX or not) and a GPU if torch sees one: what
-    every measured number is reported beside.
+    """One line naming the CPU (model, logical CPUs, its native bf16 units: AMX and AVX512-BF16,
+    and the precision ``autocast="auto"`` resolves to there) and a GPU if torch sees one: what every
+    measured number is reported beside.
 
     Examples:
         >>> "CPUs" in machine_summary()
@@ -68,7 +75,10 @@ def machine_summary() -> str:
             model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
     except OSError:
         pass
-    text = f"{model}, {os.cpu_count()} CPUs, amx_bf16 {'yes' if 'amx_bf16' in _cpu_flags() else 'no'}"
+    flags = _cpu_flags()
+    text = (f"{model}, {os.cpu_count()} CPUs, amx_bf16 {'yes' if 'amx_bf16' in flags else 'no'}, "
+            f"avx512_bf16 {'yes' if 'avx512_bf16' in flags else 'no'}, "
+            f"auto precision {'bf16' if bf16_is_fast('cpu') else 'fp32'}")
     if torch.cuda.is_available():
         text += f", GPU {torch.cuda.get_device_name(0)}"
     return text
@@ -81,3 +91,14 @@ def resolve_autocast(autocast: bool | str, device: str | torch.device = "cpu") -
     if autocast == "auto":
         return bf16_is_fast(torch.device(device).type)
     raise ValueError(f"autocast must be True, False or 'auto', got {autocast!r}")
+
+
+def precision_key(autocast: bool | str, device: str | torch.device = "cpu") -> bool | str:
+    """What a checkpoint or result key holds of ``autocast``: the setting where it is a bool, and
+    for ``"auto"`` the precision it resolves to on ``device``: ``"auto"`` where that is fp32 (the
+    key every such checkpoint has always had) and ``"auto-bf16"`` where bf16, so fp32 and bf16
+    models never share a key."""
+    resolved = resolve_autocast(autocast, device)
+    if isinstance(autocast, bool):
+        return autocast
+    return "auto-bf16" if resolved else "auto"

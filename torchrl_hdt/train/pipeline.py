@@ -20,6 +20,7 @@ from torchrl_hdt.io import read_json, write_json
 from torchrl_hdt.device import resolve_device
 from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.modules.specs import HDTSpec
+from torchrl_hdt.precision import precision_key
 from torchrl_hdt.presets import get_model
 from torchrl_hdt.record.loggers import resolve_logger
 from torchrl_hdt.train.compose import compose_config, split_config
@@ -138,16 +139,21 @@ PRETRAIN_SETTINGS = ("context", "offline.batch_per_task", "offline.lr", "weight_
                      "grad_clip", "offline.updates_per_iteration", "autocast")
 
 
-def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_tasks, seed: int) -> tuple[str, str]:
+def offline_keys(cfg: PipelineConfig, spec: HDTSpec, dataset_meta: dict, train_tasks, seed: int,
+                 device: str | torch.device = "cpu") -> tuple[str, str]:
     """``(pretrain key, hypernetwork key)``: what made each offline checkpoint (its settings, the
     backbone / adapter / hypernetwork specs, the dataset's settings, the training tasks and the
-    seed), so changing any of them never reuses a model made otherwise. Iteration counts are left
-    out: a longer run extends a stage and a shorter one is refused by the stage itself; with
-    ``offline.lr_schedule="cosine"`` they are in (the rate decays over each stage's own length)."""
+    seed), so changing any of them never reuses a model made otherwise. ``autocast`` enters as the
+    precision it resolves to on ``device`` (:func:`~torchrl_hdt.precision.precision_key`): ``"auto"``
+    trains in bf16 where the hardware has native bf16 and in fp32 elsewhere, and those are two models.
+    Iteration counts are left out: a longer run extends a stage and a shorter one is refused by the
+    stage itself; with ``offline.lr_schedule="cosine"`` they are in (the rate decays over each
+    stage's own length)."""
     settings = {}  # keyed by the settings' last names, as before the groups: the same keys
     for name in PRETRAIN_SETTINGS:
         group, _, key = name.rpartition(".")
         settings[key] = getattr(getattr(cfg, group) if group else cfg, key)
+    settings["autocast"] = precision_key(cfg.autocast, device)
     cosine = cfg.offline.lr_schedule == "cosine"  # the constant rate leaves the keys as they were
     if cosine:
         settings.update(lr_schedule="cosine", pretrain_iterations=cfg.offline.pretrain_iterations)
@@ -212,7 +218,7 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     if hypernet is not None:
         hypernet.to(device)
     meta = {k: v for k, v in dataset.meta.items() if k != "task_names"}
-    pretrain_key, hypernet_key = offline_keys(cfg, spec, meta, train, seed)
+    pretrain_key, hypernet_key = offline_keys(cfg, spec, meta, train, seed, device)
     ckpt = Path(run_dir) / "checkpoints"
     stats_path = ckpt / f"pretrain-{pretrain_key}" / "stats.json"
     if is_main() and not stats_path.is_file():  # normalisation from the training tasks only
