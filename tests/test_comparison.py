@@ -230,6 +230,29 @@ def test_a_row_keeps_its_other_settings_only_from_the_same_offline_checkpoints()
     assert unrecorded["rows"][0]["meta_il"] == 0.5  # a table stored before the record cannot tell: joined
 
 
+def test_a_row_keeps_its_other_settings_only_from_the_same_models_under_one_key(tmp_path):
+    """The same checkpoint key retrained elsewhere (thread count, CPU kernels, precision) is another
+    model: a row joins the old one's settings only where the stored digests agree, and the table
+    names each stage's digest and where it trained."""
+    def run(after, digest, settings=("meta-il", "meta-lfo")):
+        part = comparison({"HDT": after}, "cpu", settings=settings)
+        part["meta"]["offline_seconds"] = {"HDT": {"hypernet-a/hypernet": 30.0}}
+        if digest is not None:
+            part["meta"]["models"] = {"HDT": {"hypernet-a/hypernet": {"digest": digest, "runs": [
+                {"iterations": [0, 10], "threads": 1, "cpu_capability": "AVX2", "versions": {"torch": "2.13.0"}}]}}}
+        return part
+
+    old = run(0.5, "0123456789ab")
+    assert merge_comparisons(old, run(0.9, "0123456789ab", settings=("meta-lfo",)))["rows"][0]["meta_il"] == 0.5
+    retrained = merge_comparisons(old, run(0.9, "ba9876543210", settings=("meta-lfo",)))
+    assert retrained["rows"][0]["meta_il"] is None and retrained["results"]["HDT"]["meta-il"] == []
+    assert retrained["meta"]["models"]["HDT"]["hypernet-a/hypernet"]["digest"] == "ba9876543210"
+    assert merge_comparisons(run(0.5, None), run(0.9, "ba9876543210", settings=("meta-lfo",)))["rows"][0][
+        "meta_il"] == 0.5  # stored before the digests: cannot tell, joined as before
+    text = write_comparison(old, tmp_path)
+    assert "hypernet-a 0123456789ab (1 thread, AVX2, torch 2.13.0)" in text
+
+
 def test_rows_pooling_offline_models_spread_over_the_models_and_keep_it_through_merges(tmp_path):
     """Two models whose adaptation seeds disagree alike: the spread over models is 0, over seeds 0.5."""
     il = [TaskResult("t1", s, "meta-il", 0.0, 1.0 - s, offline_seed=m) for m in (0, 1) for s in (0, 1)]

@@ -10,6 +10,7 @@ from conftest import run_reproduce
 from torchrl_hdt.reproduce import summary_rows
 from torchrl_hdt.train.comparison import SETTINGS, measured_seconds
 from torchrl_hdt.train.methods import METHODS
+from torchrl_hdt.train.provenance import models_digest
 from torchrl_hdt.train.selection import LFO_RULES
 from torchrl_hdt.train.tables import ROW_KEYS
 
@@ -48,6 +49,14 @@ def test_every_method_and_rule_gets_a_row(run):
     assert all(v > 0 for stages in offline.values() for v in stages.values())
     pretrain = {label: next(k for k in stages if k.startswith("pretrain-")) for label, stages in offline.items()}
     assert pretrain["HDT"] == pretrain["HDT-Rand"] == pretrain["DT (full fine-tuning)"]  # one shared DT
+    models = result["meta"]["models"]  # each stage's digest and where it trained, by the same keys
+    assert {label: set(stages) for label, stages in models.items()} == {k: set(v) for k, v in offline.items()}
+    shared = {label: stages[pretrain[label]]["digest"] for label, stages in models.items() if pretrain[label] in stages}
+    assert len(set(shared.values())) == 1 and len(shared["HDT"]) == 12  # the shared DT: one model, one digest
+    assert all(r["threads"] >= 1 and r["versions"]["torch"] for stages in models.values() for p in stages.values()
+               for r in p["runs"])
+    lfo = result["results"]["HDT [reward]"]["meta-lfo"]
+    assert {r["models"] for r in lfo} == {models_digest(models["HDT"])}  # what each result was measured on
     assert measured_seconds(result)["total"] > measured_seconds(result)["offline"] > 0
     for figure in ("lfo_success_vs_episodes.png", "lfo_per_task.png", "il_success_vs_updates.png", "tsne_adapters.png"):
         assert (out / figure).stat().st_size > 5_000, figure
@@ -68,6 +77,7 @@ def test_every_method_and_rule_gets_a_row(run):
     table = (out / "table.md").read_text()
     assert "| HDT | reward |" in table and "Test meta-LfO" in table and "Validation" not in table
     assert "Goal probe" in table and "| generated adapters |" in table
+    assert f"models (weights digest; trained with): HDT: {pretrain['HDT'].split('/')[0]} {shared['HDT']} (" in table
 
 
 def test_rerun_trains_nothing_and_gives_the_same_rows(run):

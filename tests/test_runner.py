@@ -173,3 +173,20 @@ def test_videos_and_key_frames_before_and_after_adaptation(offline, tmp_path):
 def test_videos_are_for_the_dt_methods_only(tmp_path):
     with pytest.raises(ValueError, match="videos are recorded for the DT-based methods only, not object"):
         run_adaptation(object(), CFG, "no-ft", [], [0], tmp_path, videos=1)
+
+
+def test_a_stored_result_of_other_models_under_the_same_key_is_refused(offline, tmp_path):
+    """A checkpoint retrained under its key (another machine, thread count or precision) is another
+    model: results measured on the old one are not read back as the new one's."""
+    from torchrl_hdt.train.provenance import models_digest
+
+    first = run_adaptation(offline, CFG, "no-ft", [TASK], [0], tmp_path, progress=False)
+    assert first[0].models == models_digest(offline.provenance) != ""
+    assert set(offline.provenance) == set(offline.seconds)  # the DT's and the hypernetwork's stages
+    path = tmp_path / TASK / "seed0" / "result.json"
+    stored = json.loads(path.read_text())
+    path.write_text(json.dumps({**stored, "models": "0123456789ab"}))
+    with pytest.raises(ValueError, match="measured on other models"):
+        run_adaptation(offline, CFG, "no-ft", [TASK], [0], tmp_path, progress=False)
+    path.write_text(json.dumps({**stored, "models": ""}))  # stored before the digest was kept: read back
+    assert run_adaptation(offline, CFG, "no-ft", [TASK], [0], tmp_path, progress=False)[0].before == first[0].before

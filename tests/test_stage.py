@@ -295,3 +295,21 @@ def test_a_stale_checkpoint_is_set_aside_whole_and_the_stage_trains_anew(tmp_pat
     assert second == d / "made-from-pretrain-8" and aside.is_dir()
     run(d, made_from={"pretrain_iterations": 8})
     assert stage({"pretrain_iterations": 16}).set_aside_if_stale() == d / "made-from-pretrain-8.1"  # a new name
+
+
+def test_a_resume_under_another_thread_count_is_recorded_as_a_second_stretch_and_warned(tmp_path, caplog):
+    threads = torch.get_num_threads()
+    with pytest.raises(Boom):
+        run(tmp_path, fail_at=5)  # checkpointed at iteration 4
+    other = 2 if threads == 1 else 1
+    torch.set_num_threads(other)
+    try:
+        with caplog.at_level("WARNING", logger="torchrl_hdt"):
+            _, out, _ = run(tmp_path)
+    finally:
+        torch.set_num_threads(threads)
+    assert [(r["iterations"], r["threads"]) for r in out["runs"]] == [([0, 4], threads), ([4, 7], other)]
+    assert Stage("fit", tmp_path, 7).record()["runs"] == out["runs"]
+    assert f"threads {other}, where the checkpoint trained with threads {threads}" in caplog.text
+    _, again, _ = run(tmp_path)  # finished: read back, nothing added
+    assert again["runs"] == out["runs"] and again["digest"] == out["digest"]

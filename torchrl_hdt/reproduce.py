@@ -324,7 +324,7 @@ def _compare(args, p: Plan) -> dict:
     logger = base.log.logger
     progress = not args.quiet
     rows, raw = [], {}
-    timing, offline_seconds, train_evaluated = {}, {}, {}
+    timing, offline_seconds, train_evaluated, models = {}, {}, {}, {}
     tsne = probe = tsne_figure = None
     for method in map(get_method, args.methods):
         tic = time.perf_counter()
@@ -333,7 +333,7 @@ def _compare(args, p: Plan) -> dict:
         if not method.selects_episodes:  # its online RL reads no rule but the first one's greedy episodes
             rules = rules[:1]
         results = {rule: defaultdict(list) for rule in rules}  # every offline seed's, pooled
-        offline_seconds[method.label] = {}
+        offline_seconds[method.label], models[method.label] = {}, {}
         for offline_seed in args.offline_seeds:
             off = _offline(method, args, p, cfg, logger, progress, offline_seed)
             # the Train column: greedy success on tasks this method's offline stages trained on
@@ -354,6 +354,7 @@ def _compare(args, p: Plan) -> dict:
                                                          "demo's last observation": {n: d["observation"][-1]
                                                                                      for n, d in demos.items()}})
             offline_seconds[method.label].update({k: v if v is None else round(v, 1) for k, v in off.seconds.items()})
+            models[method.label].update(off.provenance)
         train_evaluated[method.label] = train_eval  # the same tasks for every offline seed
         finetuned, percent = _finetuned(off, suite)
         labels = dict(suite=args.suite, observation=observation, scale=args.scale, method=method.label,
@@ -373,6 +374,7 @@ def _compare(args, p: Plan) -> dict:
             "config": base.to_dict(), "overrides": args.overrides, "rules": {r: LFO_RULES[r] for r in args.rules},
             "machine": machine_summary(), "machines": {label: machine_summary() for label in raw},
             "torch_threads": torch.get_num_threads(), "wall_time_s": timing, "offline_seconds": offline_seconds,
+            "models": models,
             "tsne": tsne, "goal_probe": probe,
             SETTINGS: {label: {k: list(args.overrides) for k, v in results.items() if v}
                        for label, results in raw.items()}}

@@ -29,6 +29,7 @@ from torchrl_hdt.envs.suite import Suite, get_suite
 from torchrl_hdt.record.loggers import resolve_logger
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.protocol import settings_key, task_splits
+from torchrl_hdt.train.provenance import stage_provenance
 from torchrl_hdt.train.stage import Stage
 
 __all__ = ["BaselineOffline", "baseline_key", "expert_data", "run_baseline_offline", "training_stats"]
@@ -38,8 +39,9 @@ __all__ = ["BaselineOffline", "baseline_key", "expert_data", "run_baseline_offli
 class BaselineOffline:
     """What the offline stage produces (the counterpart of
     :class:`~torchrl_hdt.train.pipeline.Offline`): the trained ``agent``, the ``stats`` it
-    normalises with, the task splits, ``key``, naming what made it, and ``seconds``, its stage's
-    recorded training time."""
+    normalises with, the task splits, ``key``, naming what made it, ``seconds``, its stage's
+    recorded training time, and ``provenance``, its stage's digest and where it trained
+    (:func:`~torchrl_hdt.train.provenance.stage_provenance`)."""
 
     suite: Suite
     dataset: ExpertDataset
@@ -51,6 +53,7 @@ class BaselineOffline:
     #: the training transitions it learnt from, read only (meta-LfO mixes them with the online ones)
     buffer: TensorDictReplayBuffer | None = None
     seconds: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
 
     def new_agent(self) -> Agent:
         """A copy of the trained agent (networks, targets, optimiser state) to fine-tune."""
@@ -120,5 +123,6 @@ def run_baseline_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Pa
     torch.manual_seed(seed)
     done = Stage(f"offline-{spec.algorithm}", directory, cfg.offline.pretrain_iterations, cfg.checkpoint_interval,
                  logger, progress).run({"agent": agent}, step)
-    return BaselineOffline(suite, dataset, spec, agent, stats, splits, key, buffer,
-                           {f"{directory.name}/offline-{spec.algorithm}": done["seconds"]})
+    stage = f"{directory.name}/offline-{spec.algorithm}"
+    return BaselineOffline(suite, dataset, spec, agent, stats, splits, key, buffer, {stage: done["seconds"]},
+                           {stage: stage_provenance(done)})

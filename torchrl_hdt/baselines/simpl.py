@@ -56,6 +56,7 @@ from torchrl_hdt.envs.suite import Suite
 from torchrl_hdt.record.loggers import resolve_logger
 from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.protocol import settings_key
+from torchrl_hdt.train.provenance import stage_provenance
 from torchrl_hdt.train.stage import Stage
 
 __all__ = ["HighLevelLearner", "SimplOffline", "simpl_key", "run_simpl_offline", "sample_windows",
@@ -237,8 +238,8 @@ class HighLevelLearner:
 class SimplOffline:
     """What SiMPL's offline stages produce (the counterpart of
     :class:`~torchrl_hdt.baselines.offline.BaselineOffline`): the skills, the task encoder, the
-    meta-trained high-level ``learner``, the statistics, splits, ``key`` and ``seconds``, its two
-    stages' recorded training times."""
+    meta-trained high-level ``learner``, the statistics, splits, ``key``, ``seconds``, its two
+    stages' recorded training times, and ``provenance``, their digests and where they trained."""
 
     suite: Suite
     dataset: ExpertDataset
@@ -250,6 +251,7 @@ class SimplOffline:
     splits: dict = field(default_factory=dict)
     key: str = ""
     seconds: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
 
     def new_learner(self) -> HighLevelLearner:
         """A copy of the meta-trained actor and critics (and their targets, and ``alpha``) to
@@ -353,6 +355,7 @@ def run_simpl_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path,
                       progress, made_from=meta_made_from).run(
         {"learner": learner, "encoder": encoder}, meta_step)
     encoder.eval().requires_grad_(False)
+    stages = {f"{directory.name}/simpl-skills": skills_done, f"{directory.name}/simpl-meta": meta_done}
     return SimplOffline(suite, dataset, spec, skills, encoder, learner, stats, splits, key,
-                        {f"{directory.name}/simpl-skills": skills_done["seconds"],
-                         f"{directory.name}/simpl-meta": meta_done["seconds"]})
+                        {k: done["seconds"] for k, done in stages.items()},
+                        {k: stage_provenance(done) for k, done in stages.items()})

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from torchrl_hdt.io import read_json, write_json, write_text
 from torchrl_hdt.train.figures import plot_curves, plot_online_returns, plot_per_task
+from torchrl_hdt.train.provenance import describe_runs
 from torchrl_hdt.train.runner import TaskResult
 from torchrl_hdt.train.tables import markdown_per_task, markdown_table, per_task, summarize_row
 
@@ -37,7 +38,7 @@ IDENTITY = ("suite", "observation", "scale", "split")
 #: what a row says of itself besides its results (kept from the newer run when rows merge)
 ROW_LABELS = ("suite", "observation", "scale", "method", "rule", "split", "finetuned", "finetuned_percent")
 #: per-method dictionaries of ``meta`` (merged by label)
-PER_METHOD = ("train_tasks_evaluated", "wall_time_s", "offline_seconds", "machines")
+PER_METHOD = ("train_tasks_evaluated", "wall_time_s", "offline_seconds", "machines", "models")
 #: ``meta[SETTINGS]``: per label, per setting that ran (``"meta-il"``, ``"meta-lfo"``...), the Hydra
 #: overrides it ran with, so a table whose rows were measured with different settings says so
 SETTINGS = "overrides_by_setting"
@@ -52,8 +53,9 @@ def merge_comparisons(old: dict, new: dict) -> dict:
     """``new`` over ``old``: rows, results and per-method metadata replaced by label, the rest of
     ``old`` kept (in its order, new labels after it). A run of some settings (``--settings
     meta-lfo``) keeps the old row's other settings only if both were measured on the same offline
-    checkpoints (the method's ``meta["offline_seconds"]`` keys, where both recorded them); else
-    the new row replaces the old one whole."""
+    checkpoints (the method's ``meta["offline_seconds"]`` keys, where both recorded them) and the
+    same models under them (``meta["models"]`` digests, where both recorded them: a model retrained
+    under its key on another machine is another model); else the new row replaces the old one whole."""
     for key in IDENTITY:
         if old["meta"].get(key) != new["meta"].get(key):
             raise ValueError(f"cannot merge a comparison of {key}={old['meta'].get(key)!r} with one of "
@@ -64,7 +66,10 @@ def merge_comparisons(old: dict, new: dict) -> dict:
     joined = {}  # label: (the settings the new run measured, the old run's settings it kept)
     for label, row in zip(labels(new), new["rows"]):
         checkpoints = [meta.get("offline_seconds", {}).get(row.get("method", label)) for meta in (old_meta, new_meta)]
-        joins = label in rows and (None in checkpoints or set(checkpoints[0]) == set(checkpoints[1]))
+        stored = [meta.get("models", {}).get(row.get("method", label)) or {} for meta in (old_meta, new_meta)]
+        digests = [{stage: (p or {}).get("digest") for stage, p in models.items()} for models in stored]
+        same_models = not all(digests) or digests[0] == digests[1]
+        joins = label in rows and (None in checkpoints or set(checkpoints[0]) == set(checkpoints[1])) and same_models
         ran = {k: v for k, v in new["results"][label].items() if v}
         kept = [k for k, v in results[label].items() if v and k not in ran] if joins else []
         joined[label] = list(ran), kept
@@ -166,7 +171,11 @@ def _provenance(comparison: dict) -> str:
     offline_text = (f"{cost['offline']} (each checkpoint once)" if recorded else
                     "not recorded for every method (checkpoints written before the record)")
     per_method = {label: (c["offline"], c["adaptation"]) for label, c in cost["per_method"].items()}
-    return (f"{machines}; measured cost, as each part recorded it when it ran (s): offline stages "
+    models = "; ".join(f"{label}: " + ", ".join(
+        f"{stage.split('/')[0]} {(p or {}).get('digest') or 'unknown'} ({describe_runs((p or {}).get('runs'))})"
+        for stage, p in stages.items()) for label, stages in meta.get("models", {}).items() if stages)
+    models = f"models (weights digest; trained with): {models}; " if models else ""
+    return (f"{machines}; {models}measured cost, as each part recorded it when it ran (s): offline stages "
             f"{offline_text}, adaptation {cost['adaptation']} (every (task, seed) result once), total "
             f"{cost['total'] if recorded else 'unknown'}; per method (offline stages, a shared pre-trained DT in "
             f"each; adaptation) (s): {per_method}; wall time of the last run over each method, cached parts "

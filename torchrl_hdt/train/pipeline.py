@@ -28,6 +28,7 @@ from torchrl_hdt.train.config import PipelineConfig
 from torchrl_hdt.train.distributed import barrier, init_distributed, is_main, local_device
 from torchrl_hdt.train.offline import pretrain_dt, set_aside_stale_hypernetwork, set_normalization, train_hypernetwork
 from torchrl_hdt.train.protocol import settings_key, task_splits
+from torchrl_hdt.train.provenance import stage_provenance
 
 __all__ = ["example_config", "suite_kwargs", "Offline", "offline_keys", "run_offline", "adaptation_tasks",
            "run_main"]
@@ -121,7 +122,9 @@ class Offline:
     (``splits["train"]``; ``"validation"`` and ``"test"`` were never trained on), ``key``, the
     settings key naming everything that made them, and ``seconds``, each stage's training wall time
     as its checkpoint recorded it, by ``<checkpoint directory>/<stage>`` (``None`` where one predates
-    that record; models sharing a pre-trained DT share its entry)."""
+    that record; models sharing a pre-trained DT share its entry), and ``provenance``, by the same
+    keys, each stage's ``{"digest", "runs"}`` (:mod:`torchrl_hdt.train.provenance`: what its trained
+    state is and where it was trained)."""
 
     suite: Suite
     dataset: ExpertDataset
@@ -131,6 +134,7 @@ class Offline:
     splits: dict = field(default_factory=dict)
     key: str = ""
     seconds: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
 
 
 #: the settings the offline stages read (a change trains them anew in their own directory): the
@@ -229,6 +233,7 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
     done = pretrain_dt(spec, backbone, dataset, cfg, ckpt / f"pretrain-{pretrain_key}", seed=seed,
                        logger=logs(ckpt / f"pretrain-{pretrain_key}"), progress=progress, tasks=train)
     key, seconds = pretrain_key, {f"pretrain-{pretrain_key}/pretrain": done["seconds"]}
+    provenance = {f"pretrain-{pretrain_key}/pretrain": stage_provenance(done)}
     if hypernet is not None and train_hypernet:
         directory = ckpt / f"hypernet-{hypernet_key}"
         if is_main():  # after a DT pre-trained further: the hypernetwork of the shorter one is kept, not read
@@ -237,4 +242,6 @@ def run_offline(suite_name: str, cfg: PipelineConfig, run_dir: str | Path, data_
         done = train_hypernetwork(backbone, hypernet, dataset, cfg, directory, seed=seed, logger=logs(directory),
                                   progress=progress, tasks=train)
         key, seconds[f"hypernet-{hypernet_key}/hypernet"] = hypernet_key, done["seconds"]
-    return Offline(suite, dataset, spec, backbone, hypernet, splits, key, seconds)
+        provenance[f"hypernet-{hypernet_key}/hypernet"] = stage_provenance(done)
+    return Offline(suite, dataset, spec, backbone, hypernet, splits, key, seconds, provenance)
+

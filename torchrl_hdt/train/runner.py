@@ -53,6 +53,7 @@ from torchrl_hdt.train.distributed import barrier, world
 from torchrl_hdt.train.evaluate import evaluate, first_success
 from torchrl_hdt.train.pipeline import Offline
 from torchrl_hdt.train.protocol import episode_seeds, settings_key
+from torchrl_hdt.train.provenance import models_digest
 
 __all__ = ["SETTINGS", "ONLINE_KEYS", "TaskResult", "adaptation_dir", "run_adaptation"]
 
@@ -73,7 +74,9 @@ class TaskResult:
     logs of :data:`ONLINE_KEYS` (the greedy episodes' mean return, how many stored episodes
     trained, updates, loss): where a person sees whether the updates help or hurt;
     ``offline_seed``: the seed of the expert data and offline models it adapted (the
-    reproduction's ``--offline-seeds``; :func:`run_adaptation` leaves it 0).
+    reproduction's ``--offline-seeds``; :func:`run_adaptation` leaves it 0);
+    ``models``: :func:`~torchrl_hdt.train.provenance.models_digest` of those models (``""``:
+    unknown, e.g. stored before it was kept).
     """
 
     task: str
@@ -88,6 +91,7 @@ class TaskResult:
     wall_s: float = 0.0
     online: list = field(default_factory=list)
     offline_seed: int = 0
+    models: str = ""
 
     @property
     def gain(self) -> float:
@@ -166,13 +170,21 @@ def _preparer(offline: Offline | BaselineOffline | SimplOffline, cfg: PipelineCo
                                                         init=init), offline.suite, cfg)
 
 
-def _read_result(path: Path, setting: str) -> TaskResult:
+def _read_result(path: Path, setting: str, models: str = "") -> TaskResult:
+    """The stored result at ``path``; refused when it names other models than ``models`` (the
+    digest of the ones adapted now: a checkpoint retrained under its key, on another machine or
+    thread count, is not the one the result was measured on). Results or models without a digest
+    are not checked."""
     remedy = f"delete it to redo that (task, seed) of {setting} only: rm {path}"
     result = read_json(path, remedy)
     try:
-        return TaskResult(**result)
+        stored = TaskResult(**result)
     except TypeError:
         raise ValueError(f"{path} is damaged (fields {sorted(result)}); {remedy}") from None
+    if stored.models and models and stored.models != models:
+        raise ValueError(f"{path} was measured on other models (digest {stored.models}) than the ones under its "
+                         f"key now ({models}): they were retrained since; {remedy}, or use another directory")
+    return stored
 
 
 def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: PipelineConfig, setting: str,
@@ -219,6 +231,7 @@ def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: Pipel
     if rank > 0:  # rank 0 logs and shows progress for the group
         logger, progress = None, False
     logger = resolve_logger(logger, out_dir, "logs", hparams={**flat_hparams(cfg), "setting": setting, "init": init})
+    models = models_digest(getattr(offline, "provenance", {}))
     results, index = [], -1
     for task in tasks:
         demo = offline.dataset.demos(task.name)[0]
@@ -228,7 +241,7 @@ def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: Pipel
             index += 1
             path = out_dir / task.name / f"seed{seed}" / "result.json"
             if path.is_file():
-                results.append(_read_result(path, setting))
+                results.append(_read_result(path, setting, models))
                 continue
             if index % world_size != rank:
                 results.append(path)  # another rank's: read once every rank is done
@@ -291,10 +304,10 @@ def run_adaptation(offline: Offline | BaselineOffline | SimplOffline, cfg: Pipel
                     lfo_env.close()
             result = TaskResult(task.name, int(seed), setting, before["success_rate"], after["success_rate"],
                                 before["mean_return"], after["mean_return"], first, [list(c) for c in curve],
-                                round(time.perf_counter() - tic, 2), online)
+                                round(time.perf_counter() - tic, 2), online, models=models)
             write_json(path, result.to_dict())
             results.append(result)
             log.info("%s %s seed %d: success %.2f -> %.2f (%.0f s)", setting, task.name, seed,
                      result.before, result.after, result.wall_s)
     barrier()
-    return [_read_result(r, setting) if isinstance(r, Path) else r for r in results]
+    return [_read_result(r, setting, models) if isinstance(r, Path) else r for r in results]

@@ -28,6 +28,11 @@ function ``step(iteration) -> metrics`` run by :class:`Stage` over a fixed numbe
   from other values is refused, never resumed or read back (``None``, and checkpoints written
   before it was kept, are not checked; a resume stating nothing keeps the record's), or, where
   the caller asks (:meth:`Stage.set_aside_if_stale`), moved aside so the stage trains anew;
+* the record keeps ``runs``, the :func:`~torchrl_hdt.train.provenance.environment` of every stretch
+  of iterations it ran (threads, CPU, package versions, code), since the same settings give other
+  weights elsewhere; a resume under another thread count or CPU kernel level is warned about, and
+  :meth:`Stage.run` returns ``digest``, :func:`~torchrl_hdt.train.provenance.state_digest` of the
+  final state (the same trained here or read back);
 * a tqdm progress bar (each iteration's metrics at once), and metrics to a TorchRL logger
   (``log_scalar``) under ``<name>/``, sent when their iteration is checkpointed: the logger holds
   exactly the iterations the checkpoint does, so a resumed stage logs every step once, whatever
@@ -47,6 +52,7 @@ from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAd
 from tqdm.auto import tqdm
 
 from torchrl_hdt.io import atomic_path, remove_stale
+from torchrl_hdt.train.provenance import environment, state_digest
 
 __all__ = ["Stage", "GeneratorState"]
 
@@ -62,18 +68,19 @@ class _Record:
     """The stage's own bookkeeping as a checkpoint component."""
 
     def __init__(self, iteration: int = 0, done: bool = False, history: list | None = None,
-                 seconds: float | None = 0.0, made_from: dict | None = None):
+                 seconds: float | None = 0.0, made_from: dict | None = None, runs: list | None = None):
         self.iteration, self.done, self.history = iteration, done, list(history or [])
-        self.seconds, self.made_from = seconds, made_from
+        self.seconds, self.made_from, self.runs = seconds, made_from, list(runs or [])
 
     def state_dict(self) -> dict:
         return {"iteration": self.iteration, "done": self.done, "history": self.history, "seconds": self.seconds,
-                "made_from": self.made_from}
+                "made_from": self.made_from, "runs": self.runs}
 
     def load_state_dict(self, state: dict) -> None:
         self.iteration, self.done, self.history = int(state["iteration"]), bool(state["done"]), list(state["history"])
         self.seconds = state.get("seconds")  # None: written before the record kept it
         self.made_from = state.get("made_from")  # likewise
+        self.runs = list(state.get("runs") or [])  # likewise: [] for checkpoints written before it was kept
 
 
 def _scalars(metrics: Mapping[str, Any]) -> dict[str, float]:
@@ -145,7 +152,7 @@ class Stage:
         return record is not None and record["done"]
 
     def record(self) -> dict | None:
-        """``{"iteration", "done", "history", "seconds", "made_from"}`` of the newest readable
+        """``{"iteration", "done", "history", "seconds", "made_from", "runs"}`` of the newest readable
         checkpoint, ``None`` if there is none (the state is not loaded)."""
         record = self._read(None)
         return None if record is None else record.state_dict()
@@ -203,10 +210,11 @@ class Stage:
             ckpt.register(f"state.{name}", value, adapter=_TORCH_PAYLOAD)
         return ckpt
 
-    def _save(self, state: Mapping[str, Any], iteration: int, history: list, seconds: float | None) -> None:
+    def _save(self, state: Mapping[str, Any], iteration: int, history: list, seconds: float | None,
+              runs: list) -> None:
         if not self.writer:
             return
-        record = _Record(iteration, iteration >= self.iterations, history, seconds, self.made_from)
+        record = _Record(iteration, iteration >= self.iterations, history, seconds, self.made_from, runs)
         with atomic_path(self.path, previous=self.previous) as tmp:
             self._checkpoint(record, state).save(tmp)
 
@@ -261,17 +269,20 @@ class Stage:
                 logged, every value is kept in the history.
 
         Returns:
-            ``{"iteration", "resumed_from", "history", "seconds"}``: ``history`` is the list of
-            every iteration's metrics and ``seconds`` the wall time of every iteration run so far,
-            both restored from the checkpoint on resume (``seconds`` is ``None`` when a
-            checkpoint written before it was kept holds part of the work).
+            ``{"iteration", "resumed_from", "history", "seconds", "runs", "digest"}``: ``history``
+            is the list of every iteration's metrics and ``seconds`` the wall time of every
+            iteration run so far, both restored from the checkpoint on resume (``seconds`` is
+            ``None`` when a checkpoint written before it was kept holds part of the work);
+            ``runs`` where each stretch of iterations ran (see the module docstring; a checkpoint
+            written before it was kept leaves its iterations out) and ``digest`` the final
+            state's.
         """
         if self.writer:
             remove_stale(self.directory, self.path.name)  # of an interrupted save
-        start, history, spent = 0, [], 0.0
+        start, history, spent, runs = 0, [], 0.0, []
         record = self._read(state)
         if record is not None:
-            start, history, spent = record.iteration, record.history, record.seconds
+            start, history, spent, runs = record.iteration, record.history, record.seconds, record.runs
             if None not in (record.made_from, self.made_from) and record.made_from != self.made_from:
                 raise ValueError(f"{self.path} was made from {record.made_from}, this run's {self.name} from "
                                  f"{self.made_from}: it would be read back against what it was not trained on; "
@@ -285,7 +296,15 @@ class Stage:
             log.info("%s: resuming from iteration %d/%d (%s)", self.name, start, self.iterations, self.path)
         resumed_from = start
         if start >= self.iterations:
-            return {"iteration": start, "resumed_from": resumed_from, "history": history, "seconds": spent}
+            return {"iteration": start, "resumed_from": resumed_from, "history": history, "seconds": spent,
+                    "runs": runs, "digest": state_digest(state)}
+        here = environment()
+        before = runs[-1] if runs else None
+        changed = [k for k in ("threads", "cpu_capability") if before is not None and before.get(k) != here[k]]
+        if changed:  # the same settings give other weights: say so where it happens
+            now, then = (", ".join(f"{k} {run.get(k)}" for k in changed) for run in (here, before))
+            log.warning("%s: resuming at iteration %d with %s, where the checkpoint trained with %s: the result "
+                        "will differ from an uninterrupted run under either", self.name, start, now, then)
         bar = tqdm(total=self.iterations, initial=start, desc=self.name, disable=not self.progress,
                    dynamic_ncols=True, leave=True)
         tic, saved, recorded = time.perf_counter(), start, spent
@@ -299,7 +318,7 @@ class Stage:
                 if (it + 1) % self.interval == 0 or it + 1 == self.iterations:
                     # this run's time on top of what the checkpoint recorded
                     recorded = None if spent is None else spent + time.perf_counter() - tic
-                    self._save(state, it + 1, history, recorded)
+                    self._save(state, it + 1, history, recorded, [*runs, {"iterations": [start, it + 1], **here}])
                     self._log(history, saved)  # after the save: a resume redoes (and logs) only what it lacks
                     saved = it + 1
         except KeyboardInterrupt:  # say where: the message of the command's one line
@@ -308,4 +327,5 @@ class Stage:
         finally:
             bar.close()
         log.info("%s: %d iterations in %.1f s", self.name, self.iterations - start, time.perf_counter() - tic)
-        return {"iteration": self.iterations, "resumed_from": resumed_from, "history": history, "seconds": recorded}
+        return {"iteration": self.iterations, "resumed_from": resumed_from, "history": history, "seconds": recorded,
+                "runs": [*runs, {"iterations": [start, self.iterations], **here}], "digest": state_digest(state)}
