@@ -51,8 +51,9 @@ def test_every_method_and_rule_gets_a_row(run):
     assert pretrain["HDT"] == pretrain["HDT-Rand"] == pretrain["DT (full fine-tuning)"]  # one shared DT
     models = result["meta"]["models"]  # each stage's digest and where it trained, by the same keys
     assert {label: set(stages) for label, stages in models.items()} == {k: set(v) for k, v in offline.items()}
-    shared = {label: stages[pretrain[label]]["digest"] for label, stages in models.items() if pretrain[label] in stages}
+    shared = {label: models[label][pretrain[label]]["digest"] for label in ("HDT", "HDT-Rand", "DT (full fine-tuning)")}
     assert len(set(shared.values())) == 1 and len(shared["HDT"]) == 12  # the shared DT: one model, one digest
+    assert models["PDT (prompt-tuning)"][pretrain["PDT (prompt-tuning)"]]["digest"] != shared["HDT"]  # its own DT
     assert all(r["threads"] >= 1 and r["versions"]["torch"] for stages in models.values() for p in stages.values()
                for r in p["runs"])
     lfo = result["results"]["HDT [reward]"]["meta-lfo"]
