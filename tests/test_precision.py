@@ -59,13 +59,13 @@ def test_checkpoint_keys_hold_the_precision_auto_resolves_to(monkeypatch):
     cfg = get_training_preset("small")
     assert cfg.autocast == "auto"
     spec = get_model(cfg.model)
-    keys = {}
+    keys, forced = {}, {}
     for fast in (False, True):
         monkeypatch.setattr(precision, "bf16_is_fast", lambda device="cpu", fast=fast: fast)
         assert precision.precision_key("auto") == ("auto-bf16" if fast else "auto")
         assert precision.precision_key(False) is False and precision.precision_key(True) is True
         keys[fast] = offline_keys(cfg, spec, {}, [], 0)
-        assert offline_keys(cfg.replace(autocast=True), spec, {}, [], 0) == offline_keys(
-            cfg.replace(autocast=True), spec, {}, [], 0)
+        forced[fast] = offline_keys(cfg.replace(autocast=True), spec, {}, [], 0)
         assert f"auto precision {'bf16' if fast else 'fp32'}" in precision.machine_summary()
     assert keys[False][0] != keys[True][0] and keys[False][1] != keys[True][1]
+    assert forced[False] == forced[True] != keys[False]  # a forced precision is the same model on any CPU

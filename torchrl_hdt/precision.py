@@ -94,11 +94,10 @@ def resolve_autocast(autocast: bool | str, device: str | torch.device = "cpu") -
 
 
 def precision_key(autocast: bool | str, device: str | torch.device = "cpu") -> bool | str:
-    """What a checkpoint or result key holds of ``autocast``: the setting where it is a bool, and
-    for ``"auto"`` the precision it resolves to on ``device``: ``"auto"`` where that is fp32 (the
-    key every such checkpoint has always had) and ``"auto-bf16"`` where bf16, so fp32 and bf16
-    models never share a key."""
-    resolved = resolve_autocast(autocast, device)
+    """What a checkpoint key holds of ``autocast``: the setting where it is a bool, and for
+    ``"auto"`` the precision it resolves to on ``device``: ``"auto"`` where that is fp32 (the key
+    every such checkpoint has always had) and ``"auto-bf16"`` where bf16, so fp32 and bf16 models
+    never share a key."""
     if isinstance(autocast, bool):
         return autocast
-    return "auto-bf16" if resolved else "auto"
+    return "auto-bf16" if resolve_autocast(autocast, device) else "auto"  # a bad value is refused there

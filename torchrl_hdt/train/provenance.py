@@ -116,7 +116,7 @@ def state_digest(state: Mapping[str, Any]) -> str:
 def stage_provenance(done: Mapping) -> dict:
     """``{"digest", "runs"}`` of a stage's result (:meth:`~torchrl_hdt.train.stage.Stage.run`): what
     the offline stages' ``provenance`` keeps of each stage."""
-    return {"digest": done.get("digest"), "runs": list(done.get("runs") or [])}
+    return {"digest": done["digest"], "runs": list(done["runs"])}
 
 
 def models_digest(provenance: Mapping[str, Mapping]) -> str:
