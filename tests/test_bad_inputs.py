@@ -227,6 +227,9 @@ def test_second_process_on_a_directory_refuses_at_once(held):
     with pytest.raises(BlockingIOError, match=f"run directory {directory} in use by PID {proc.pid}"):
         with lock_directory(directory, "run directory"):
             pass
+    with pytest.raises(BlockingIOError, match=r"use another directory; or share it$"):  # the caller's hint
+        with lock_directory(directory, "run directory", hint="; or share it"):
+            pass
     with pytest.raises(BlockingIOError, match=f"dataset directory {directory} in use by PID {proc.pid}"):
         collect("pointmaze", directory, episodes=1, progress=False)
     assert sorted(p.name for p in directory.iterdir()) == [".lock"]  # nothing started

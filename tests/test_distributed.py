@@ -2,6 +2,7 @@
 process on the union of the ranks' shards, resumable, checkpoints from rank 0 only."""
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -162,3 +163,34 @@ def test_the_whole_pipeline_under_torchrun_matches_one_process(tmp_path):
         assert proc.returncode == 0, proc.stderr[-3000:]
         runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     assert runs[0] == runs[1] and len(runs[0]) == 4
+
+
+REPRODUCE = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--methods", "hdt", "--settings", "meta-lfo",
+             "--tasks", "s3_2-g1_1", "s3_4-g1_6", "--seeds", "0", "1", "--train-tasks", "0", "--threads", "1", "--quiet"]
+
+
+def test_the_reproduction_under_torchrun_matches_one_process(tmp_path):
+    """``torchrun -m torchrl_hdt.reproduce`` on one run directory (what its lock's refusal
+    advises): the offline stages data-parallel, the four (task, seed) adaptations shared out, rank
+    0's table; every result is one process's."""
+    tables = []
+    for launch in (["-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"], []):
+        run_dir = tmp_path / f"run{len(tables)}"
+        proc = subprocess.run([sys.executable, *launch, "-m", "torchrl_hdt.reproduce", "--run-dir", str(run_dir),
+                               *REPRODUCE], capture_output=True, text=True, timeout=900)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        done = [line for line in proc.stderr.splitlines() if re.search(r"meta-lfo s3_\d-g1_\d seed \d: success", line)]
+        assert len(done) == 4, done  # each (task, seed) adapted once, by one rank
+        stored = json.loads((run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json").read_text())
+        tables.append({(r["task"], r["seed"]): (r["before"], r["after"], r["before_return"], r["after_return"],
+                                                r["first_success"]) for r in stored["results"]["HDT"]["meta-lfo"]})
+    assert tables[0] == tables[1] and len(tables[0]) == 4
+
+
+def test_the_baselines_are_refused_under_torchrun(tmp_path):
+    """Their offline stages are not data-parallel: every rank would train and write the same files."""
+    env = {**os.environ, "WORLD_SIZE": "2"}
+    proc = subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--run-dir", str(tmp_path),
+                           *REPRODUCE[:6], "--methods", "iql"], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode != 0 and "under torchrun only the DT-based methods run" in proc.stderr, proc.stderr[-2000:]
+    assert not any(tmp_path.iterdir())  # refused before anything started

@@ -181,6 +181,7 @@ def test_a_second_process_on_the_run_directory_refuses_at_once(tmp_path):
         proc = reproduce(tmp_path)
     assert proc.returncode != 0
     assert "in use by PID" in proc.stderr and "Traceback" not in proc.stderr
+    assert "torchrun --standalone --nproc_per_node N -m torchrl_hdt.reproduce" in proc.stderr  # how to share it
 
 
 def test_tasks_may_be_listed_with_commas_or_spaces(tmp_path):

@@ -21,7 +21,7 @@ LOCK_FILE = ".lock"
 
 
 @contextmanager
-def lock_directory(directory: str | Path, what: str = "directory") -> Iterator[Path]:
+def lock_directory(directory: str | Path, what: str = "directory", hint: str = "") -> Iterator[Path]:
     """Holds ``<directory>/.lock`` (creating the directory) for the ``with`` block.
 
     The lock file records the holder's PID. The kernel releases the lock when its holder exits,
@@ -32,6 +32,7 @@ def lock_directory(directory: str | Path, what: str = "directory") -> Iterator[P
     Args:
         directory: the directory to lock.
         what: what the directory is, for the message (``"run directory"``, ``"dataset directory"``).
+        hint: appended to the refusal's message (e.g. how to share the directory instead).
 
     Raises:
         BlockingIOError: (an ``OSError``) at once if another process holds the lock:
@@ -58,7 +59,7 @@ def lock_directory(directory: str | Path, what: str = "directory") -> Iterator[P
                 yield path
                 return
             raise BlockingIOError(errno.EAGAIN, f"{what} {directory} in use by PID {holder or '?'}: wait for "
-                                  "that process to finish (or stop it), or use another directory") from None
+                                  "that process to finish (or stop it), or use another directory" + hint) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         yield path

@@ -46,6 +46,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import os
 import re
 import sys
 import time
@@ -186,6 +187,10 @@ def _validate(args) -> None:
         raise ValueError("--explore compares with the greedy policy: list greedy, and --explore-episodes >= 1")
     if args.explore and any(get_method(m).kind in ("baseline", "simpl") for m in args.methods):
         raise ValueError("--explore runs the DT-based methods only (the baselines explore their own way)")
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and any(get_method(m).kind in ("baseline", "simpl")
+                                                          for m in args.methods):
+        raise ValueError("under torchrun only the DT-based methods run: the offline-RL baselines' and SiMPL's "
+                         "offline stages are not data-parallel; run them in one process")
 
 
 def _refuse_rule_overrides(overrides: list[str], base: PipelineConfig, rules: list[str]) -> None:
@@ -200,6 +205,11 @@ def _refuse_rule_overrides(overrides: list[str], base: PipelineConfig, rules: li
                 raise ValueError(f"lfo.{field}={ours!r} conflicts with the meta-LfO rule {rule!r}, which sets "
                                  f"lfo.{field}={value!r} ({', '.join(f'lfo.{k}' for k in LFO_RULES[rule])} "
                                  f"come from --rules; pick a rule, or drop the override)")
+
+
+#: the refusal's advice when a second process asks for a run directory in use
+SHARE_HINT = ("; to share one run directory's (task, seed) adaptations among processes, start them together: "
+              "torchrun --standalone --nproc_per_node N -m torchrl_hdt.reproduce ... --threads 1")
 
 
 class Plan(NamedTuple):
@@ -243,7 +253,7 @@ def reproduce(args) -> dict:
     """Runs (or resumes) the comparison, one process per run directory; returns the written
     ``results.json`` object."""
     p = plan(args)
-    with lock_directory(p.root, "run directory"):
+    with lock_directory(p.root, "run directory", hint=SHARE_HINT):
         return _explore(args, p) if args.explore else _compare(args, p)
 
 
