@@ -24,6 +24,9 @@ model per method is one draw: ``--offline-seeds 0 1 2`` collects the expert data
 method's models once per seed (``<root>/data-seed<seed>`` beside seed 0's ``<root>/data``) and pools
 them into one row per method whose ± is the spread over the models, the one a difference between
 methods has to exceed. Everything resumes: run the same command again after an interruption.
+One process holds a run directory; to share it, start the processes together under ``torchrun``
+(``torchrun --standalone --nproc_per_node 2 -m torchrl_hdt.reproduce ... --threads 1``: the
+offline stages data-parallel, the (task, seed) adaptations shared out; DT-based methods only).
 
 Pipeline settings are Hydra overrides after the flags (``lfo.lr=1e-4 eval.episodes=20``: the
 groups and fields of :class:`~torchrl_hdt.train.config.PipelineConfig`, checked before any work),
