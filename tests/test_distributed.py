@@ -1,11 +1,14 @@
 """Data-parallel offline training under torchrun (2 CPU processes, gloo): the same updates as one
 process on the union of the ranks' shards, resumable, checkpoints from rank 0 only."""
+import io
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import textwrap
+import zipfile
 
 import pytest
 import torch
@@ -165,26 +168,57 @@ def test_the_whole_pipeline_under_torchrun_matches_one_process(tmp_path):
     assert runs[0] == runs[1] and len(runs[0]) == 4
 
 
-REPRODUCE = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--methods", "hdt", "--settings", "meta-lfo",
+REPRODUCE = ["--scale", "tiny", "--episode-steps", "20", "--workers", "1", "--methods", "hdt", "--settings", "meta-il",
              "--tasks", "s3_2-g1_1", "s3_4-g1_6", "--seeds", "0", "1", "--train-tasks", "0", "--threads", "1", "--quiet"]
+ROOT = "pointmaze-goal-observable-tiny"
 
 
-def test_the_reproduction_under_torchrun_matches_one_process(tmp_path):
+def _adapted(path) -> dict:
+    """The trained parameters (adapters) in an adaptation stage's checkpoint."""
+    with zipfile.ZipFile(path) as z:
+        name = next(n for n in z.namelist() if n.endswith("state.trained/state.pt"))
+        return torch.load(io.BytesIO(z.read(name)), weights_only=False)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return isinstance(b, (list, tuple)) and len(a) == len(b) and all(map(_same, a, b))
+    return a == b
+
+
+def test_the_reproduction_under_torchrun_shares_the_adaptations_and_keeps_them_apart(tmp_path):
     """``torchrun -m torchrl_hdt.reproduce`` on one run directory (what its lock's refusal
-    advises): the offline stages data-parallel, the four (task, seed) adaptations shared out, rank
-    0's table; every result is one process's."""
-    tables = []
-    for launch in (["-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"], []):
-        run_dir = tmp_path / f"run{len(tables)}"
-        proc = subprocess.run([sys.executable, *launch, "-m", "torchrl_hdt.reproduce", "--run-dir", str(run_dir),
-                               *REPRODUCE], capture_output=True, text=True, timeout=900)
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        done = [line for line in proc.stderr.splitlines() if re.search(r"meta-lfo s3_\d-g1_\d seed \d: success", line)]
-        assert len(done) == 4, done  # each (task, seed) adapted once, by one rank
-        stored = json.loads((run_dir / "pointmaze-goal-observable-tiny" / "results-test" / "results.json").read_text())
-        tables.append({(r["task"], r["seed"]): (r["before"], r["after"], r["before_return"], r["after_return"],
-                                                r["first_success"]) for r in stored["results"]["HDT"]["meta-lfo"]})
+    advises): the offline stages data-parallel, the four (task, seed) adaptations shared out, each
+    adapted once, by one rank, and on its own: one process adapting the same offline models gets
+    every result and every adapted weight again (all-reducing the adaptation updates across the
+    ranks used to mix two tasks' gradients, and to hang once the ranks' update counts differed)."""
+    torchrun = tmp_path / "torchrun"
+    proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                           "-m", "torchrl_hdt.reproduce", "--run-dir", str(torchrun), *REPRODUCE],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    done = [line for line in proc.stderr.splitlines() if re.search(r"meta-il s3_\d-g1_\d seed \d: success", line)]
+    assert len(done) == 4, done
+    single = tmp_path / "single"
+    shutil.copytree(torchrun, single)  # the same offline models, adapted again by one process
+    shutil.rmtree(single / ROOT / "adapt")
+    shutil.rmtree(single / ROOT / "results-test")
+    proc = subprocess.run([sys.executable, "-m", "torchrl_hdt.reproduce", "--run-dir", str(single), *REPRODUCE],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    tables, adapted = [], []
+    for run_dir in (torchrun, single):
+        stored = json.loads((run_dir / ROOT / "results-test" / "results.json").read_text())
+        tables.append({(r["task"], r["seed"]): (r["before"], r["after"], r["before_return"], r["after_return"])
+                       for r in stored["results"]["HDT"]["meta-il"]})
+        adapted.append({p.name: _adapted(p) for p in (run_dir / ROOT / "adapt").rglob("meta_il-*-seed?.pt")})
     assert tables[0] == tables[1] and len(tables[0]) == 4
+    assert adapted[0].keys() == adapted[1].keys() and len(adapted[0]) == 4
+    assert all(_same(adapted[0][k], adapted[1][k]) for k in adapted[0])
 
 
 def test_the_baselines_are_refused_under_torchrun(tmp_path):

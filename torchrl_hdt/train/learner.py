@@ -57,6 +57,9 @@ class Learner:
         lr, weight_decay, warmup_steps, grad_clip: optimisation settings.
         cosine_steps: 0 keeps ``lr`` after the warm-up; else a cosine decay to a tenth of it by
             that update (:func:`lr_factor`).
+        data_parallel: under ``torchrun``, all-reduce every update's gradients across the ranks
+            (the offline stages, whose ranks share each batch); ``False`` keeps the updates local
+            (an adaptation: each rank adapts its own (task, seed)).
         autocast: run forward and backward under ``torch.autocast(device, torch.bfloat16)``:
             ``True``, ``False`` or ``"auto"`` (where bf16 is fast on the parameters' device).
 
@@ -72,8 +75,9 @@ class Learner:
 
     def __init__(self, loss: LossModule, params: Iterable[torch.nn.Parameter], lr: float = 1e-4,
                  weight_decay: float = 1e-4, warmup_steps: int = 0, grad_clip: float | None = 0.25,
-                 autocast: bool | str = False, cosine_steps: int = 0):
+                 autocast: bool | str = False, cosine_steps: int = 0, data_parallel: bool = False):
         self.loss = loss
+        self.data_parallel = data_parallel
         self.params = [p for p in params]
         if not self.params:
             raise ValueError("no parameters to train")
@@ -93,7 +97,7 @@ class Learner:
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {loss.item()}: check the data and the learning rate")
         self.optimizer.zero_grad(set_to_none=True)
-        if world()[1] > 1:  # data-parallel: the mean over every rank's valid steps (distributed.py)
+        if self.data_parallel and world()[1] > 1:  # the mean over every rank's valid steps (distributed.py)
             count = self._count(batch)
             (loss * count).backward()
             loss = torch.tensor(all_reduce_gradients(self.params, loss.detach() * count, count))

@@ -60,7 +60,7 @@ def fit_offline(name: str, actor: TensorDictModuleBase, trained: Iterable[torch.
     learner = Learner(make_dt_loss(actor), params, lr=cfg.offline.lr, weight_decay=cfg.weight_decay,
                       warmup_steps=cfg.offline.warmup_steps, grad_clip=cfg.grad_clip, autocast=cfg.autocast,
                       cosine_steps=iterations * cfg.offline.updates_per_iteration
-                      if cfg.offline.lr_schedule == "cosine" else 0)
+                      if cfg.offline.lr_schedule == "cosine" else 0, data_parallel=True)
     state = {f"module{i}": m for i, m in enumerate(trained)}
     state.update(learner=learner, sampler=GeneratorState(sampler.generator))
 
