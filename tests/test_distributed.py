@@ -20,6 +20,7 @@ from torchrl_hdt.modules import DecisionTransformer, make_dt_actor
 from torchrl_hdt.train import get_training_preset
 from torchrl_hdt.train.distributed import all_reduce_gradients, world
 from torchrl_hdt.train.offline import fit_offline
+from torchrl_hdt.train.provenance import state_digest
 from torchrl_hdt.train.stage import Stage
 
 CFG = get_training_preset("tiny").replace(offline=dict(batch_per_task=4, updates_per_iteration=2, warmup_steps=1),
@@ -180,16 +181,6 @@ def _adapted(path) -> dict:
         return torch.load(io.BytesIO(z.read(name)), weights_only=False)
 
 
-def _same(a, b) -> bool:
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and torch.equal(a, b)
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return isinstance(b, (list, tuple)) and len(a) == len(b) and all(map(_same, a, b))
-    return a == b
-
-
 def test_the_reproduction_under_torchrun_shares_the_adaptations_and_keeps_them_apart(tmp_path):
     """``torchrun -m torchrl_hdt.reproduce`` on one run directory (what its lock's refusal
     advises): the offline stages data-parallel, the four (task, seed) adaptations shared out, each
@@ -215,10 +206,10 @@ def test_the_reproduction_under_torchrun_shares_the_adaptations_and_keeps_them_a
         stored = json.loads((run_dir / ROOT / "results-test" / "results.json").read_text())
         tables.append({(r["task"], r["seed"]): (r["before"], r["after"], r["before_return"], r["after_return"])
                        for r in stored["results"]["HDT"]["meta-il"]})
-        adapted.append({p.name: _adapted(p) for p in (run_dir / ROOT / "adapt").rglob("meta_il-*-seed?.pt")})
+        adapted.append({p.name: state_digest({"trained": _adapted(p)})  # bit for bit
+                        for p in (run_dir / ROOT / "adapt").rglob("meta_il-*-seed?.pt")})
     assert tables[0] == tables[1] and len(tables[0]) == 4
-    assert adapted[0].keys() == adapted[1].keys() and len(adapted[0]) == 4
-    assert all(_same(adapted[0][k], adapted[1][k]) for k in adapted[0])
+    assert adapted[0] == adapted[1] and len(adapted[0]) == 4
 
 
 def test_the_baselines_are_refused_under_torchrun(tmp_path):

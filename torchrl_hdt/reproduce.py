@@ -188,10 +188,10 @@ def _validate(args) -> None:
         parse_exploration(name)
     if args.explore and ("greedy" not in args.explore or args.explore_episodes < 1):
         raise ValueError("--explore compares with the greedy policy: list greedy, and --explore-episodes >= 1")
-    if args.explore and any(get_method(m).kind in ("baseline", "simpl") for m in args.methods):
+    not_dt = [m for m in args.methods if get_method(m).kind in ("baseline", "simpl")]
+    if args.explore and not_dt:
         raise ValueError("--explore runs the DT-based methods only (the baselines explore their own way)")
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and any(get_method(m).kind in ("baseline", "simpl")
-                                                          for m in args.methods):
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not_dt:
         raise ValueError("under torchrun only the DT-based methods run: the offline-RL baselines' and SiMPL's "
                          "offline stages are not data-parallel; run them in one process")
 
