@@ -10,7 +10,9 @@ Under ``torchrun`` (``WORLD_SIZE`` > 1) DT pre-training and hypernetwork trainin
   one process would draw, and every rank's generator state is the same;
 * :func:`all_reduce_gradients` sums the ranks' gradients of their summed losses and their counts
   of valid steps in one collective, so an update equals the single-process update on the union
-  of the shards (the masked mean over all of them), clipping and AdamW included;
+  of the shards (the masked mean over all of them), clipping and AdamW included, but for dropout:
+  every rank draws its own masks for its shard, so a model with dropout (the presets': 0.1) trains
+  to slightly other weights than one process would (tests compare at dropout 0);
 * rank 0 collects the data, writes every checkpoint and logs; the others wait for it
   (:func:`barrier`), read its checkpoints, and a resumed run resumes every rank alike.
 
