@@ -69,7 +69,7 @@ def data(tmp_path_factory):
 
 def single_process(data, directory, iterations: int) -> dict:
     torch.manual_seed(1)
-    dt = DecisionTransformer(6, 2, embed_dim=32, n_layers=2, dropout=0.0)  # every rank draws its own dropout masks
+    dt = DecisionTransformer(6, 2, embed_dim=32, n_layers=2, dropout=0.0)  # dropout 0: under torchrun every rank draws its own masks
     fit_offline("pretrain", make_dt_actor(dt), [dt], ExpertDataset(data), CFG, iterations, directory,
                 progress=False)
     return dt.state_dict()
