@@ -357,8 +357,9 @@ def test_meta_lfo_gaussian_exploration_trains_on_the_collected_returns_to_go(set
     monkeypatch.setattr(OnlineEpisodeBuffer, "extend", rewarded_extend)
     monkeypatch.setattr(OnlineEpisodeBuffer, "sample_windows",
                         lambda self, *a: (stored.append(self.episodes.clone()), sample(self, *a))[1])
-    cfg = CFG.replace(lfo=dict(exploration="gaussian", noise_std=0.3, returns_to_go="collected", train_on="top",
-                               imitate_exploration="selected", episodes_per_iteration=3, greedy_episodes=1))
+    cfg = CFG.replace(lfo=dict(exploration="gaussian", noise_std=0.3, noise_correlation=0.5, returns_to_go="collected",
+                               train_on="top", imitate_exploration="selected", episodes_per_iteration=3,
+                               greedy_episodes=1))
     out = meta_lfo(prepare_adaptation(spec, backbone, hypernet, demo), suite, TEST_TASK, demo, cfg, tmp_path,
                    progress=False)
     assert sum(h["updates"] for h in out["history"]) > 0

@@ -67,7 +67,7 @@ def test_every_nested_field_is_accounted_for():
                                            "offline.lr_schedule",
                                            "data.episode_starts", "data.validation_set", "lfo.exploration",
                                            "lfo.noise_std", "lfo.returns_to_go", "lfo.keep_best",
-                                           "lfo.keep_best_ties"}
+                                           "lfo.keep_best_ties", "lfo.noise_correlation"}
 
 
 def test_paper_preset_is_the_papers_budget():
@@ -106,6 +106,8 @@ def test_replace_merges_a_group_and_leaves_the_preset_alone():
     ({"offline": {"lr": -1e-4}}, "offline.lr must be > 0"), ({"weight_decay": -0.1}, "weight_decay must be >= 0"),
     ({"grad_clip": -1}, "grad_clip must be >= 0"), ({"data": {"expert_noise": -0.1}}, "data.expert_noise must be >= 0"),
     ({"lfo": {"noise_std": float("inf")}}, "lfo.noise_std takes a finite float, got inf"),
+    ({"lfo": {"exploration": "gaussian", "noise_correlation": 1.0}}, r"lfo.noise_correlation must be in \[0, 1\)"),
+    ({"lfo": {"noise_correlation": 0.5}}, "set lfo.exploration=gaussian too"),
     ({"model": 3}, "model takes str or HDTSpec"), ({"model": {"backbone": {"size": 3}}}, "unknown BackboneSpec field 'size'"),
 ])
 def test_bad_settings_name_the_key(values, match):

@@ -56,3 +56,39 @@ def test_gaussian_noise_follows_the_actions_dtype_and_reads_a_specs_bounds():
     assert out["action"].dtype == torch.float64 and ((out["action"] >= low) & (out["action"] <= low + 0.5)).all()
     with pytest.raises(ValueError, match="spec must be a bounded"):
         GaussianNoise(0.1, spec=object())
+
+
+def steps(n, t, value=0.0, dim=2):
+    return TensorDict(action=torch.full((n, dim), value), step_count=torch.full((n, 1), t), batch_size=[n])
+
+
+def test_correlated_noise_keeps_its_std_drifts_and_restarts_with_each_episode():
+    noise = GaussianNoise([0.0, 0.2], correlation=0.95, seed=0)
+    episode = lambda length: torch.stack([noise(steps(2, t))["action"] for t in range(length)])  # [T, env, dim]
+    first, second = episode(4000), episode(3)
+    assert torch.equal(first[:, 0], torch.zeros(4000, 2))  # a greedy env stays greedy
+    n = first[:, 1]
+    lag1 = torch.corrcoef(torch.stack([n[1:, 0], n[:-1, 0]]))[0, 1].item()
+    assert abs(n.std().item() - 0.2) < 0.03 and abs(lag1 - 0.95) < 0.02
+    assert (n[1:] - n[:-1]).abs().mean() < 0.3 * (n[1:] - n[:-1].roll(997, 0)).abs().mean()  # steps move little
+    # step_count 0 starts afresh: the new episode does not carry on from the last step's noise
+    carried = 0.95 * first[-1, 1]
+    assert (second[0, 1] - carried).abs().max() > (second[1, 1] - 0.95 * second[0, 1]).abs().max()
+    again = GaussianNoise([0.0, 0.2], correlation=0.95, seed=0)
+    assert torch.equal(torch.stack([again(steps(2, t))["action"] for t in range(4000)]), first)  # seeded
+
+
+def test_uncorrelated_noise_is_the_same_draws_and_correlated_noise_refuses_what_it_cannot_follow():
+    a, b = GaussianNoise(0.2, seed=3)(actions(3)), GaussianNoise(0.2, correlation=0.0, seed=3)(steps(3, 5))
+    assert torch.equal(a["action"], b["action"])  # correlation 0 neither reads step_count nor changes a draw
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="correlation must be in"):
+            GaussianNoise(0.2, correlation=bad)
+    with pytest.raises(KeyError, match="step_count"):
+        GaussianNoise(0.2, correlation=0.5)(actions(3))
+    with pytest.raises(ValueError, match="mid-episode"):
+        GaussianNoise(0.2, correlation=0.5)(steps(3, 7))
+    noise = GaussianNoise(0.2, correlation=0.5)
+    noise(steps(3, 0))
+    with pytest.raises(ValueError, match="changed shape"):
+        noise(steps(4, 1))

@@ -109,7 +109,8 @@ def test_adaptation_dir_names_the_settings(offline, tmp_path):
     assert a == adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(lr_schedule="cosine")), "meta-lfo")
     assert a != adaptation_dir(tmp_path, offline, CFG.replace(offline=dict(batch_per_task=3)), "meta-lfo")
     # settings added later leave the keys of the results made before them (at their defaults)
-    for changed in (dict(exploration="gaussian"), dict(noise_std=0.5), dict(returns_to_go="collected")):
+    for changed in (dict(exploration="gaussian"), dict(noise_std=0.5), dict(returns_to_go="collected"),
+                    dict(exploration="gaussian", noise_correlation=0.9)):
         assert a != adaptation_dir(tmp_path, offline, CFG.replace(lfo=changed), "meta-lfo"), changed
     # a setting's key leaves out the other setting's group: sweeps reuse what they do not change
     il = CFG.replace(il=dict(iterations=7))

@@ -129,7 +129,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "--seeds holds; 0: none)")
     p.add_argument("--il-curve", nargs="*", type=int, default=[], help="meta-IL update counts evaluated too")
     p.add_argument("--explore", nargs="+", default=[], metavar="EXPLORATION",
-                   help="instead of adapting: how far each exploration (greedy, uniform:<eps>, gaussian:<std>) "
+                   help="instead of adapting: how far each exploration (greedy, uniform:<eps>, gaussian:<std>, "
+                        "gaussian:<std>:<correlation>) "
                         "takes one batch of episodes per task from the greedy policy's, before any update "
                         "(torchrl_hdt.train.exploration; DT-based methods)")
     p.add_argument("--explore-episodes", type=int, default=20, help="episodes per exploration and task (--explore)")

@@ -150,7 +150,8 @@ def make_lfo_policy(adaptation: Adaptation, suite: Suite, cfg: PipelineConfig, e
 def make_exploration(lfo: LfOConfig, spec=None) -> EpsilonGreedy | GaussianNoise:
     """The exploration of a batch of ``lfo.episodes_per_iteration`` envs, the first
     ``lfo.greedy_episodes`` greedy: ε-greedy at ``lfo.eps`` (``lfo.exploration="uniform"``) or
-    Gaussian noise of ``lfo.noise_std`` (``"gaussian"``), within ``spec``'s bounds (default ``[-1, 1]``).
+    Gaussian noise of ``lfo.noise_std`` and ``lfo.noise_correlation`` (``"gaussian"``), within
+    ``spec``'s bounds (default ``[-1, 1]``).
 
     Examples:
         >>> from torchrl_hdt.train.config import LfOConfig
@@ -159,8 +160,10 @@ def make_exploration(lfo: LfOConfig, spec=None) -> EpsilonGreedy | GaussianNoise
         ('GaussianNoise', [0.0, 0.20000000298023224, 0.20000000298023224])
     """
     n_envs, n_greedy = lfo.episodes_per_iteration, lfo.greedy_episodes
-    kind, scale = (EpsilonGreedy, lfo.eps) if lfo.exploration == "uniform" else (GaussianNoise, lfo.noise_std)
-    return kind([0.0] * n_greedy + [scale] * (n_envs - n_greedy), spec=spec)
+    if lfo.exploration == "uniform":
+        return EpsilonGreedy([0.0] * n_greedy + [lfo.eps] * (n_envs - n_greedy), spec=spec)
+    return GaussianNoise([0.0] * n_greedy + [lfo.noise_std] * (n_envs - n_greedy), correlation=lfo.noise_correlation,
+                         spec=spec)
 
 
 def episode_success(suite: Suite, episodes: TensorDictBase) -> torch.Tensor | None:

@@ -221,6 +221,10 @@ class LfOConfig(_Group):
     exploration: Literal[EXPLORATION] = "uniform"
     eps: float = 0.2  #: ε-greedy exploration rate
     noise_std: float = 0.2  #: the Gaussian exploration's std, in action units
+    #: the Gaussian noise's correlation from one step of an episode to the next, in [0, 1): 0 draws
+    #: it anew every step; ρ > 0 makes it a discretised Ornstein-Uhlenbeck process that pushes the
+    #: same way for ~1 / (1 - ρ) steps (``GaussianNoise(correlation=...)``)
+    noise_correlation: float = 0.0
     #: what the stored episodes condition on when they train: "relabeled" (their actual
     #: returns-to-go, TorchRL's ``Reward2GoTransform``: the paper's, after ODT) or "collected"
     #: (the returns-to-go they were rolled out with: the demo's return less the rewards so far,
@@ -273,6 +277,11 @@ class LfOConfig(_Group):
             raise ValueError(f"lfo.eps must be a rate in [0, 1], got {self.eps}")
         if not self.noise_std >= 0:
             raise ValueError(f"lfo.noise_std must be >= 0, got {self.noise_std}")
+        if not 0 <= self.noise_correlation < 1:
+            raise ValueError(f"lfo.noise_correlation must be in [0, 1), got {self.noise_correlation}")
+        if self.noise_correlation and self.exploration != "gaussian":
+            raise ValueError(f"lfo.noise_correlation={self.noise_correlation} correlates the Gaussian noise, but "
+                             f"lfo.exploration={self.exploration!r}: set lfo.exploration=gaussian too")
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,8 @@
 The reward-only rule (:func:`~torchrl_hdt.train.selection.select_episodes`, ``"top"``) can only
 learn from episodes better than the greedy policy's, so an exploration is worth what it adds to
 the best returns without losing the policy's path. :func:`exploration_spread` rolls out one batch
-of episodes per exploration (``"greedy"``, ``"uniform:<eps>"``, ``"gaussian:<std>"``:
+of episodes per exploration (``"greedy"``, ``"uniform:<eps>"``, ``"gaussian:<std>"``,
+``"gaussian:<std>:<correlation>"``:
 :func:`parse_exploration`), all on the same env seeds (paired), with a model as it is before
 adaptation; :func:`spread_table` sums them up over tasks. ``python -m torchrl_hdt.reproduce
 --explore greedy uniform:0.2 gaussian:0.2 ...`` runs it on a split's tasks.
@@ -26,23 +27,28 @@ __all__ = ["parse_exploration", "exploration_spread", "spread_table"]
 
 
 def parse_exploration(name: str) -> dict:
-    """The ``lfo`` settings of an exploration named ``greedy``, ``uniform:<eps>`` or ``gaussian:<std>``.
+    """The ``lfo`` settings of an exploration named ``greedy``, ``uniform:<eps>``, ``gaussian:<std>``
+    or ``gaussian:<std>:<correlation>`` (``lfo.noise_correlation``: noise that drifts over steps).
 
     Examples:
         >>> parse_exploration("gaussian:0.3"), parse_exploration("greedy")
         ({'exploration': 'gaussian', 'noise_std': 0.3}, {'exploration': 'uniform', 'eps': 0.0})
+        >>> parse_exploration("gaussian:0.3:0.9")
+        {'exploration': 'gaussian', 'noise_std': 0.3, 'noise_correlation': 0.9}
     """
-    kind, _, value = name.partition(":")
+    kind, *values = name.split(":")
     try:
-        if kind == "greedy" and not value:
+        if kind == "greedy" and not values:
             return {"exploration": "uniform", "eps": 0.0}
-        if kind in ("uniform", "gaussian") and value:
-            scale = float(value)
-            LfOConfig(**{"eps" if kind == "uniform" else "noise_std": scale})  # checks the range
-            return {"exploration": kind, "eps" if kind == "uniform" else "noise_std": scale}
+        if (kind, len(values)) in (("uniform", 1), ("gaussian", 1), ("gaussian", 2)):
+            keys = ("eps",) if kind == "uniform" else ("noise_std", "noise_correlation")
+            settings = {"exploration": kind, **{k: float(v) for k, v in zip(keys, values)}}
+            LfOConfig(**settings)  # checks the ranges
+            return settings
     except ValueError as e:
         raise ValueError(f"exploration {name!r}: {e}") from None
-    raise ValueError(f"unknown exploration {name!r}: use greedy, uniform:<eps> or gaussian:<std>")
+    raise ValueError(f"unknown exploration {name!r}: use greedy, uniform:<eps>, gaussian:<std> or "
+                     "gaussian:<std>:<correlation>")
 
 
 def exploration_spread(suite: Suite, task, actor, target_return: float, explorations: Sequence[str],

@@ -104,7 +104,7 @@ class TaskResult:
 #: ``lfo`` settings added after results were stored, with the value those results ran: left out of
 #: the adaptation keys at that value
 LFO_ADDED = {"exploration": "uniform", "noise_std": 0.2, "returns_to_go": "relabeled", "keep_best": False,
-             "keep_best_ties": "earlier"}
+             "keep_best_ties": "earlier", "noise_correlation": 0.0}
 
 
 def adaptation_dir(out_dir: str | Path, offline: Offline, cfg: PipelineConfig, setting: str,
