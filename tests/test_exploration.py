@@ -32,5 +32,10 @@ def test_every_exploration_runs_on_the_same_episodes():
     assert out["gaussian:0.5:0.9"]["return"] != out["gaussian:0.5"]["return"]  # the same first draws, then a drift
     table = spread_table({"reach-v3": out})
     assert table.count("\n") == 1 + len(names) and "| greedy | 1.00 |" in table
+    zero = {n: {"return": [0.0] * 3, "success": [False] * 3} for n in names}  # e.g. shelf-place's greedy return
+    table = spread_table({"reach-v3": out, "zero": zero})
+    greedy = next(line for line in table.splitlines() if line.startswith("| greedy |"))
+    assert greedy.startswith("| greedy | 1.00 |") and "| 0 of 2 |" in greedy  # 'zero' is in no ratio
+    assert table.endswith("return 0 on average: zero.")
     with pytest.raises(ValueError, match="reference"):
         spread_table({"t": {"uniform:0.2": out["uniform:1.0"]}})

@@ -86,30 +86,45 @@ def spread_table(per_task: Mapping[str, Mapping[str, dict]], reference: str = "g
     """A markdown table of :func:`exploration_spread`'s results over tasks (``{task: {exploration:
     result}}``): per exploration, the mean return and the mean of its best ``top_fraction`` of
     episodes, both as a fraction of the ``reference`` exploration's mean return (averaged over
-    tasks), the tasks whose best episode beats the reference's best, and the episodes' success rate.
+    tasks), the tasks whose best episode beats the reference's best, the episodes' success rate
+    and the tasks where at least one episode succeeded. A task whose reference episodes return 0
+    on average has no ratio: it is left out of the two ratio columns and named under the table.
 
     Examples:
         >>> r = {"t": {"greedy": {"return": [10.0, 10.0], "success": [False, True]},
-        ...            "uniform:0.2": {"return": [5.0, 20.0], "success": [False, False]}}}
-        >>> print(spread_table(r, top_fraction=0.5).splitlines()[-1])
-        | uniform:0.2 | 1.25 | 2.00 | 1 of 1 | 0.00 |
+        ...            "uniform:0.2": {"return": [5.0, 20.0], "success": [False, False]}},
+        ...      "u": {"greedy": {"return": [0.0, 0.0], "success": [False, False]},
+        ...            "uniform:0.2": {"return": [1.0, 0.0], "success": [True, False]}}}
+        >>> print(spread_table(r, top_fraction=0.5))  # doctest: +NORMALIZE_WHITESPACE
+        | exploration | mean return / greedy's | best 50% of episodes / greedy's | tasks whose best episode beats greedy's best | success rate of the episodes | tasks with a successful episode |
+        | --- | --- | --- | --- | --- | --- |
+        | greedy | 1.00 | 1.00 | 0 of 2 | 0.25 | 1 of 2 |
+        | uniform:0.2 | 1.25 | 2.00 | 2 of 2 | 0.25 | 1 of 2 |
+        <BLANKLINE>
+        The ratio columns leave out 1 task whose greedy episodes return 0 on average: u.
     """
     names = list(next(iter(per_task.values())))
     if reference not in names:
         raise ValueError(f"the reference exploration {reference!r} is not among {names}")
+    no_ratio = [t for t, r in per_task.items() if torch.tensor(r[reference]["return"]).mean().abs() < 1e-8]
     lines = [f"| exploration | mean return / {reference}'s | best {top_fraction:.0%} of episodes / {reference}'s "
-             f"| tasks whose best episode beats {reference}'s best | success rate of the episodes |",
-             "| --- | --- | --- | --- | --- |"]
+             f"| tasks whose best episode beats {reference}'s best | success rate of the episodes "
+             "| tasks with a successful episode |", "| --- | --- | --- | --- | --- | --- |"]
     for name in names:
-        mean, top, beats, success = [], [], 0, []
-        for results in per_task.values():
+        mean, top, beats, success, solved = [], [], 0, [], 0
+        for task, results in per_task.items():
             returns, base = torch.tensor(results[name]["return"]), torch.tensor(results[reference]["return"])
-            k = max(1, round(top_fraction * returns.numel()))
-            scale = base.mean().abs().clamp_min(1e-8)
-            mean.append((returns.mean() / scale).item())
-            top.append((returns.topk(k).values.mean() / scale).item())
+            if task not in no_ratio:
+                k = max(1, round(top_fraction * returns.numel()))
+                mean.append((returns.mean() / base.mean().abs()).item())
+                top.append((returns.topk(k).values.mean() / base.mean().abs()).item())
             beats += bool(returns.max() > base.max())
             success += results[name]["success"]
-        lines.append(f"| {name} | {sum(mean) / len(mean):.2f} | {sum(top) / len(top):.2f} | {beats} of {len(per_task)} "
-                     f"| {sum(success) / len(success):.2f} |")
+            solved += any(results[name]["success"])
+        average = (lambda xs: f"{sum(xs) / len(xs):.2f}" if xs else "-")
+        lines.append(f"| {name} | {average(mean)} | {average(top)} | {beats} of {len(per_task)} "
+                     f"| {sum(success) / len(success):.2f} | {solved} of {len(per_task)} |")
+    if no_ratio:
+        lines += ["", f"The ratio columns leave out {len(no_ratio)} task{'s' * (len(no_ratio) > 1)} whose {reference} "
+                      f"episodes return 0 on average: {', '.join(no_ratio)}."]
     return "\n".join(lines)
