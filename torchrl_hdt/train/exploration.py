@@ -106,7 +106,9 @@ def spread_table(per_task: Mapping[str, Mapping[str, dict]], reference: str = "g
     names = list(next(iter(per_task.values())))
     if reference not in names:
         raise ValueError(f"the reference exploration {reference!r} is not among {names}")
-    no_ratio = [t for t, r in per_task.items() if torch.tensor(r[reference]["return"]).mean().abs() < 1e-8]
+    scales = {t: torch.tensor(r[reference]["return"]).mean().abs() for t, r in per_task.items()}
+    no_ratio = [t for t, scale in scales.items() if scale < 1e-8]
+    average = (lambda xs: f"{sum(xs) / len(xs):.2f}" if xs else "-")
     lines = [f"| exploration | mean return / {reference}'s | best {top_fraction:.0%} of episodes / {reference}'s "
              f"| tasks whose best episode beats {reference}'s best | success rate of the episodes "
              "| tasks with a successful episode |", "| --- | --- | --- | --- | --- | --- |"]
@@ -116,12 +118,11 @@ def spread_table(per_task: Mapping[str, Mapping[str, dict]], reference: str = "g
             returns, base = torch.tensor(results[name]["return"]), torch.tensor(results[reference]["return"])
             if task not in no_ratio:
                 k = max(1, round(top_fraction * returns.numel()))
-                mean.append((returns.mean() / base.mean().abs()).item())
-                top.append((returns.topk(k).values.mean() / base.mean().abs()).item())
+                mean.append((returns.mean() / scales[task]).item())
+                top.append((returns.topk(k).values.mean() / scales[task]).item())
             beats += bool(returns.max() > base.max())
             success += results[name]["success"]
             solved += any(results[name]["success"])
-        average = (lambda xs: f"{sum(xs) / len(xs):.2f}" if xs else "-")
         lines.append(f"| {name} | {average(mean)} | {average(top)} | {beats} of {len(per_task)} "
                      f"| {sum(success) / len(success):.2f} | {solved} of {len(per_task)} |")
     if no_ratio:
